@@ -1,0 +1,1 @@
+"""quadstation: gcs package."""

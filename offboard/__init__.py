@@ -1,0 +1,1 @@
+"""quadstation: offboard package."""

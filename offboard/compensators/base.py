@@ -1,0 +1,61 @@
+"""What every compensator sees and gives.
+
+A compensator estimates the lumped perturbation Gamma of Xddot = F + G U + Gamma (3.9 / 4.7 / 5.4) for
+the six channels X = [phi, theta, psi, x, y, z]; the stack subtracts the estimate in its law
+(3.19 / 4.20 / 5.18). At the start of a period the stack calls estimate(t, X, Xdot) (only the current
+measurement and the history may be used); at its end record(StepRecord) with what was computed and sent.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class StepRecord:
+    """One control period, as the compensator may remember it. Arrays are (..., 6) in thesis order."""
+
+    t: float
+    X: np.ndarray
+    Xdot: np.ndarray
+    Xd: np.ndarray           # desired [phi_d, theta_d, psi_d, x_d, y_d, z_d]
+    Xd_dot: np.ndarray
+    Xd_ddot: np.ndarray
+    F: np.ndarray            # nominal F at the measured state
+    G: np.ndarray            # nominal diag(G) at the measured state
+    U_cmd: np.ndarray        # U as the law computed it: [u2, u3, u4, U4, U5, u1] (3.19)
+    U_model: np.ndarray      # U of what the rotors give, with the measured attitude: [u2..u4, u1 ux, u1 uy, u1]
+    S: np.ndarray            # sliding surface
+    reach: np.ndarray        # reaching term r(S) used
+    gamma_hat: np.ndarray    # the estimate that was subtracted this period
+    omega_r: np.ndarray      # rotor speed w_r the nominal F used
+
+
+class Compensator:
+    """No compensation (Gamma_hat = 0); the base of the others."""
+
+    name = "none"
+    loops: tuple[str, ...] = ()
+
+    def __init__(self, params: np.ndarray | None = None, dt: float = 0.005):
+        self.params = params
+        self.dt = dt
+        self._signals: dict[str, np.ndarray] = {}
+
+    def reset(self) -> None:
+        self._signals = {}
+
+    def estimate(self, t: float, X: np.ndarray, Xdot: np.ndarray) -> np.ndarray:
+        return np.zeros(np.shape(X))
+
+    def record(self, rec: StepRecord) -> None:
+        pass
+
+    def signals(self) -> dict[str, np.ndarray]:
+        """Latest estimates: 'total' and one entry per loop (each (..., 6))."""
+        return self._signals
+
+
+NoCompensator = Compensator

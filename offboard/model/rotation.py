@@ -1,0 +1,71 @@
+"""Rotation matrix (thesis eq. 2.2) and the Euler-rate <-> body-rate transforms (2.3) / (3.30).
+
+ZYX Euler angles [phi, theta, psi], NED local frame, FRD body frame. Every function accepts scalars or
+arrays that broadcast (a trailing axis of 3 for vectors).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# cos(theta) below this is treated as this (with its sign) in (3.30): theta = +-90 deg is gimbal lock.
+COS_THETA_FLOOR = 1e-6
+
+
+def rotation_matrix(phi, theta, psi) -> np.ndarray:
+    """R = Rz(psi) Ry(theta) Rx(phi), body -> inertial (eq. 2.2). Shape (..., 3, 3)."""
+    cph, sph = np.cos(phi), np.sin(phi)
+    cth, sth = np.cos(theta), np.sin(theta)
+    cps, sps = np.cos(psi), np.sin(psi)
+    r = np.empty(np.broadcast(cph, cth, cps).shape + (3, 3))
+    r[..., 0, 0] = cps * cth
+    r[..., 0, 1] = sph * sth * cps - sps * cph
+    r[..., 0, 2] = cph * sth * cps + sps * sph
+    r[..., 1, 0] = sps * cth
+    r[..., 1, 1] = sph * sth * sps + cps * cph
+    r[..., 1, 2] = cph * sth * sps - sph * cps
+    r[..., 2, 0] = -sth
+    r[..., 2, 1] = sph * cth
+    r[..., 2, 2] = cph * cth
+    return r
+
+
+def euler_from_rotation(r: np.ndarray) -> np.ndarray:
+    """Inverse of (2.2): ZYX angles [phi, theta, psi] from R (arcsin argument clipped to [-1, 1])."""
+    theta = -np.arcsin(np.clip(r[..., 2, 0], -1.0, 1.0))
+    phi = np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    psi = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+    return np.stack([phi, theta, psi], axis=-1)
+
+
+def euler_rates_to_body(angles: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
+    """Omega = [p, q, r] from [phi_dot, theta_dot, psi_dot] (eq. 2.3)."""
+    phi, theta = angles[..., 0], angles[..., 1]
+    dphi, dth, dpsi = euler_rates[..., 0], euler_rates[..., 1], euler_rates[..., 2]
+    sph, cph, sth, cth = np.sin(phi), np.cos(phi), np.sin(theta), np.cos(theta)
+    p = dphi - dpsi * sth
+    q = dth * cph + dpsi * sph * cth
+    r = -dth * sph + dpsi * cph * cth
+    return np.stack([p, q, r], axis=-1)
+
+
+def body_to_euler_rates(angles: np.ndarray, body_rates: np.ndarray) -> np.ndarray:
+    """[phi_dot, theta_dot, psi_dot] from Omega = [p, q, r] (eq. 3.30 / 4.30), the inverse of (2.3).
+
+    Singular at theta = +-90 deg; cos(theta) is floored at COS_THETA_FLOOR so the result stays finite.
+    """
+    phi, theta = angles[..., 0], angles[..., 1]
+    p, q, r = body_rates[..., 0], body_rates[..., 1], body_rates[..., 2]
+    sph, cph = np.sin(phi), np.cos(phi)
+    cth = np.cos(theta)
+    cth = np.where(np.abs(cth) < COS_THETA_FLOOR, np.copysign(COS_THETA_FLOOR, cth), cth)
+    tth = np.sin(theta) / cth
+    dphi = p + sph * tth * q + cph * tth * r
+    dth = cph * q - sph * r
+    dpsi = (sph * q + cph * r) / cth
+    return np.stack([dphi, dth, dpsi], axis=-1)
+
+
+def wrap_angle(a):
+    """Wrap to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

@@ -1,0 +1,1 @@
+"""quadstation's simulated vehicle: the truth plant, its perturbations, and the simulate call."""

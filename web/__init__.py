@@ -1,0 +1,1 @@
+"""quadstation: web package."""
