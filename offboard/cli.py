@@ -1,0 +1,86 @@
+"""The `quadstation` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _reproduce(argv):
+    from offboard.reproduce.run import main
+
+    return main(argv)
+
+
+def _montecarlo(argv):
+    from offboard.montecarlo import main
+
+    return main(argv)
+
+
+def _controllers(argv):
+    ap = argparse.ArgumentParser(prog="quadstation controllers", description="List the controller stacks.")
+    ap.parse_args(argv)
+    from offboard.controllers.registry import available, make_controller
+
+    for name in available():
+        c = make_controller(name)
+        print(f"{name:16s} {c.description}")
+    return 0
+
+
+def _vehicles(argv):
+    ap = argparse.ArgumentParser(prog="quadstation vehicles",
+                                 description="List the built-in vehicles, or show one (or a TOML file) in full.")
+    ap.add_argument("name", nargs="?", help="a built-in name or a vehicle TOML file")
+    args = ap.parse_args(argv)
+    from offboard.model.vehicle import VehicleError, builtin_vehicles, load_vehicle
+
+    if not args.name:
+        for n in builtin_vehicles():
+            v = load_vehicle(n)
+            print(f"{n:16s} {v.mass:g} kg, {v.configuration} configuration; {v.source}")
+        return 0
+    try:
+        v = load_vehicle(args.name)
+    except VehicleError as exc:
+        print(f"quadstation vehicles: {exc}", file=sys.stderr)
+        return 2
+    print(v.to_toml(), end="")
+    print(f"# hover rotor speed {v.hover_omega:.1f} rad/s; thrust-to-weight {v.max_total_thrust / (v.mass * v.g):.2f}")
+    print(f"# u_i,max (u1 N, u2..u4 N m): {', '.join(f'{x:.4g}' for x in v.input_limits())}")
+    return 0
+
+
+COMMANDS = {
+    "reproduce": (_reproduce, "run the thesis's simulation studies and compare with its tables"),
+    "montecarlo": (_montecarlo, "fly every stack over seeded variations and print RMS distributions"),
+    "controllers": (_controllers, "list the controller stacks"),
+    "vehicles": (_vehicles, "list or show vehicle descriptions"),
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    top = argparse.ArgumentParser(
+        prog="quadstation",
+        description="Ground station and offboard control for quadrotors, flying the robust controllers of a "
+                    "perturbation-compensation thesis.",
+        epilog="Run 'quadstation COMMAND --help' for a command's options.")
+    sub = top.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (_, help_) in COMMANDS.items():
+        sub.add_parser(name, help=help_, add_help=False)
+    if not argv or argv[0] in ("-h", "--help"):
+        top.print_help()
+        return 0 if argv else 2
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        top.print_usage(sys.stderr)
+        print(f"quadstation: unknown command {cmd!r}; commands: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    rc = COMMANDS[cmd][0](rest)
+    return int(rc or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
