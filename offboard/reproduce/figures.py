@@ -28,7 +28,8 @@ def trajectory_3d(flights: dict[str, FlightLog], path: Path, title: str) -> Path
     first = next(iter(flights.values()))
     ax.plot(first.Xd[:, 3], first.Xd[:, 4], _up(first.Xd[:, 5]), "k--", lw=1.2, label="desired")
     for label, log in flights.items():
-        ax.plot(log.X[:, 3], log.X[:, 4], _up(log.X[:, 5]), lw=1.0, label=label + (" (diverged)" if log.diverged else ""))
+        tag = " (diverged)" if log.diverged else ""
+        ax.plot(log.X[:, 3], log.X[:, 4], _up(log.X[:, 5]), lw=1.0, label=label + tag)
     ax.set_xlabel("x north [m]")
     ax.set_ylabel("y east [m]")
     ax.set_zlabel("altitude [m]")
