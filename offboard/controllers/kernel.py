@@ -20,6 +20,7 @@ from offboard.controllers.laws import (
     surface_equivalent,
     surface_value,
 )
+from offboard.model.mixer import allocate
 
 # per-channel gain table columns (gains[c, G_*]) and configuration columns (cfg[c, C_*])
 G_LAM, G_BETA0, G_EPS, G_K, G_K2, G_DELTA0, G_ALPHA, G_P, G_WIDTH = range(9)
@@ -110,12 +111,9 @@ def stack_step(X, Xdot, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc
                 U[i, c] = 0.0
             U[i, 5] = hover_u1
         # --- rotor limits through the nominal mixer (mixer.py) -----------------------------------
+        allocate(req0, req1, req2, req3, m_inv_t, w2_min, w2_max, w2, saturated[i])
         for k in range(4):
-            w = req0 * m_inv_t[0, k] + req1 * m_inv_t[1, k] + req2 * m_inv_t[2, k] + req3 * m_inv_t[3, k]
-            wc = min(max(w, w2_min), w2_max)
-            saturated[i, k] = wc != w
-            w2[k] = wc
-            omega[i, k] = math.sqrt(wc)
+            omega[i, k] = math.sqrt(w2[k])
         for k in range(4):
             u[i, k] = w2[0] * m_t[0, k] + w2[1] * m_t[1, k] + w2[2] * m_t[2, k] + w2[3] * m_t[3, k]
         omega_r[i] = -omega[i, 0] + omega[i, 1] - omega[i, 2] + omega[i, 3]

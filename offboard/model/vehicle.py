@@ -7,6 +7,7 @@ nominal model (offboard); a trial may give the plant a different description tha
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -157,7 +158,9 @@ class Vehicle:
         lines.append(f"kfa = {list(self.kfa)!r}")
         lines.append(f'configuration = "{self.configuration}"')
         if self.source:
-            lines.append(f"source = {self.source!r}".replace("'", '"'))
+            lines.append(f"source = {json.dumps(self.source)}")
+        if self.notes:
+            lines.append(f"notes = {json.dumps(list(self.notes))}")
         return "\n".join(lines) + "\n"
 
 
