@@ -26,7 +26,11 @@ _cache: dict[tuple[str, str], object] = {}
 def _controller(name: str, vehicle: str):
     key = (name, vehicle)
     if key not in _cache:
-        _cache[key] = make_controller(name, load_vehicle(vehicle), dt=DT)
+        # the SOED stack replaces the reference's derivatives by its own estimates; these tests feed
+        # extreme analytic references to exercise the law's guards, so its SOED is bypassed here
+        # (the SOED's own bounds are tested in tests/test_soed.py)
+        kw = {"differentiate": False} if name == "flsmc-tde-soed" else {}
+        _cache[key] = make_controller(name, load_vehicle(vehicle), dt=DT, **kw)
     return _cache[key]
 
 
@@ -67,11 +71,13 @@ def _check(cmd, ctrl, n=None):
         assert not sat.any() or at_limit.any(), f"{ctrl.name}: saturation flagged with no rotor on a limit"
     else:
         assert np.all(~sat.any(axis=-1) | at_limit.any(axis=-1)), f"{ctrl.name}: saturation with no rotor on a limit"
-    # a desired tilt on the tilt limit is reported
+    # a desired tilt on the tilt limit is reported (the outer loop's raw request; the command filter smooths it)
     att = np.asarray(cmd.attitude).reshape(-1, 3)
+    raw = np.asarray(cmd.signals["attitude_raw"]).reshape(-1, 2)
     lim = np.asarray(cmd.tilt_limited, bool).reshape(-1)
-    on_limit = np.abs(att[:, :2]).max(axis=1) >= ctrl.max_tilt * (1 - 1e-9)
-    assert np.all(lim[on_limit]), f"{ctrl.name}: desired tilt {att} on the limit but tilt_limited not set"
+    on_limit = np.abs(raw).max(axis=1) >= ctrl.max_tilt * (1 - 1e-9)
+    assert np.all(lim[on_limit]), f"{ctrl.name}: desired tilt {raw} on the limit but tilt_limited not set"
+    assert np.all(np.abs(raw) <= ctrl.max_tilt + 1e-9), f"{ctrl.name}: raw desired tilt beyond the limit"
     assert np.all(np.abs(att[:, :2]) <= ctrl.max_tilt + 1e-9), f"{ctrl.name}: desired tilt beyond the limit"
 
 

@@ -28,7 +28,7 @@ N_GAINS = 9
 C_SURFACE, C_REACHING, C_SWITCH, C_LITERAL = range(4)
 N_CFG = 4
 POSITION_LAW_CODES = {"thesis-3.6": 0, "thrust-vector": 1}
-DERIVATIVE_CODES = {"zero": 0, "filtered": 1}
+DERIVATIVE_CODES = {"zero": 0, "filtered": 1, "command-filter": 2}
 
 
 @numba.njit(cache=True, inline="always")
@@ -48,7 +48,7 @@ def _channel(c, e, ed, acc_d, F, gamma, cfg, gains, sta_v, dt):
 def stack_step(X, Xdot, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc, cfg, gains, position_law,
                deriv_mode, omega_f, filt_a, filt_b, mass, max_tilt, dt, hover_u1, m_inv_t, m_t, w2_min, w2_max,
                sta_v, f_pos, f_vel, Xd, Xd_dot, Xd_ddot, U, S, R, u, omega, omega_r, U_model, limited, saturated,
-               nonfinite):
+               nonfinite, att_raw):
     n = X.shape[0]
     w2 = np.empty(4)
     for i in range(n):
@@ -72,7 +72,8 @@ def stack_step(X, Xdot, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc
             u1, phi_d, theta_d, U4, U5, lim = attitude_thrust_vector(vx, vy, vz, yaw, mass, max_tilt)
         limited[i] = lim
         Xd[i, 0], Xd[i, 1], Xd[i, 2] = phi_d, theta_d, yaw
-        # --- desired roll and pitch derivatives (angle_derivatives.py) ----------------------------
+        att_raw[i, 0], att_raw[i, 1] = phi_d, theta_d
+        # --- desired roll and pitch and their derivatives (sliding.py, desired_derivatives) -------
         for a in range(2):
             ang = Xd[i, a]
             if deriv_mode == 0:
@@ -85,6 +86,8 @@ def stack_step(X, Xdot, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc
             p_, v_ = f_pos[i, a], f_vel[i, a]
             Xd_dot[i, a] = v_
             Xd_ddot[i, a] = omega_f * omega_f * (ang - p_) - 2.0 * omega_f * v_
+            if deriv_mode == 2:
+                Xd[i, a] = p_          # command filter: track the filtered angle whose derivatives these are
             f_pos[i, a] = filt_a[0, 0] * p_ + filt_a[0, 1] * v_ + filt_b[0] * ang
             f_vel[i, a] = filt_a[1, 0] * p_ + filt_a[1, 1] * v_ + filt_b[1] * ang
         Xd_dot[i, 2], Xd_ddot[i, 2] = yaw_rate, yaw_acc

@@ -47,12 +47,17 @@ class SlidingModeStack(Controller):
     compensator: a Compensator (none, TDE, HPC, TLUC).
     position_law: "thesis-3.6" (Ch. 3/4) or "thrust-vector" (Ch. 5/6).
     nominal_drag: whether the nominal F includes drag and aerodynamic friction (Ch. 5/6 do, 3/4 do not).
-    desired_derivatives: how phi_d, theta_d are differentiated ("filtered" or "zero", angle_derivatives.py).
+    desired_derivatives: the desired roll and pitch the attitude channels track, which the thesis never
+      differentiates. "command-filter" (flown): a critically damped second-order filter at
+      derivative_bandwidth rad/s; the attitude channels track its output with its exact rate and acceleration
+      (a command filter: the outer loop's per-period jumps of phi_d, theta_d, which no vehicle can follow in 5 ms,
+      are smoothed, and the tracked angle and its derivatives agree). "filtered": track the raw phi_d with the
+      filter's derivatives. "zero": the raw phi_d with zero derivatives (the literal reading: nothing printed).
     """
 
     def __init__(self, vehicle: Vehicle, *, name: str, position: ChannelLaw, attitude: ChannelLaw,
                  compensator: Compensator | None = None, position_law: str = "thesis-3.6",
-                 nominal_drag: bool = False, desired_derivatives: str = "filtered",
+                 nominal_drag: bool = False, desired_derivatives: str = "command-filter",
                  derivative_bandwidth: float = 40.0, dt: float = 0.005, max_tilt_deg: float = 35.0,
                  description: str = ""):
         super().__init__(vehicle, dt=dt, max_tilt_deg=max_tilt_deg)
@@ -125,20 +130,22 @@ class SlidingModeStack(Controller):
         new_wr = np.empty(n)
         limited, nonfinite = np.empty(n, np.bool_), np.empty(n, np.bool_)
         saturated = np.empty((n, 4), np.bool_)
+        att_raw = np.empty((n, 2))
         mixer = self.mixer
         stack_step(X, Xdot, F, G, gamma, np.asarray(ref.pos, float), np.asarray(ref.vel, float),
                    np.asarray(ref.acc, float), float(ref.yaw), float(ref.yaw_rate), float(ref.yaw_acc),
                    self.cfg, self.gains, self._codes[0], self._codes[1], self._omega_f, self._fa, self._fb,
                    self.vehicle.mass, self.max_tilt, self.dt, self.hover[0], mixer.m_inv_t, mixer.m_t,
                    mixer.w2_min, mixer.w2_max, self._sta_v, self._f_pos, self._f_vel, Xd, Xd_dot, Xd_ddot, U, S,
-                   R, u, omega, new_wr, U_model, limited, saturated, nonfinite)
+                   R, u, omega, new_wr, U_model, limited, saturated, nonfinite, att_raw)
         self.omega_r = new_wr
         self.compensator.record(StepRecord(
             t=state.t, X=X, Xdot=Xdot, Xd=Xd, Xd_dot=Xd_dot, Xd_ddot=Xd_ddot, F=F, G=G, U_cmd=U,
             U_model=U_model, S=S, reach=R, gamma_hat=gamma, omega_r=omega_r,
         ))
         att = Xd[:, 0:3]
-        sig = {"S": S, "reach": R, "gamma_hat": gamma, "Xd_dot": Xd_dot, "Xd_ddot": Xd_ddot}
+        sig = {"S": S, "reach": R, "gamma_hat": gamma, "Xd_dot": Xd_dot, "Xd_ddot": Xd_ddot,
+               "attitude_raw": att_raw}
         for key, val in self.compensator.signals().items():
             sig[f"comp.{key}"] = val
         if single:

@@ -1,0 +1,118 @@
+"""The second-order sliding-mode exact differentiator (SOED) of thesis (5.11)-(5.12), after Levant (2003).
+
+Per axis (x, y, z of the measured leader position P_L, eq. 5.7), with B1, B2, B3 diagonal:
+
+    Y0' = v0 = -B1 Pi_1 Sign(Y0 - P_L) + Y1,      Pi_1 = diag |y0i - r_i|^(2/3)      (5.11)
+    Y1' = v1 = -B2 Pi_2 Sign(Y1 - v0)  + Y2,      Pi_2 = diag |y1i - v0i|^(1/2)
+    Y2'      = -B3 Sign(Y2 - v1)
+
+and Y1 ~ P_L', Y2 ~ P_L'' (5.12). Levant's standard form has B1 = l2 L^(1/3), B2 = l1 L^(1/2), B3 = l0 L
+with L a bound on |P_L'''| and (l0, l1, l2) = (1.1, 1.5, 2) (Levant 2003, n = 2).
+
+What (5.11) prints and what is flown (docs/notes/ch5.md, "SOED"):
+- pi1="leader" (flown): r = P_L in Pi_1, the signal the Sign acts on, so v0 is the homogeneous
+  -B1 |Y0 - P_L|^(2/3) sign(Y0 - P_L) of Levant's differentiator.
+- pi1="printed": r = [x_d, y_d, z_d] = P_L - mu (5.6 item 3), as Pi_1 prints it. With mu = [2, 0, 0] the
+  x entry no longer vanishes at convergence: Pi_1 ~ 2^(2/3), the first line becomes a relay of gain
+  ~254 m/s and Y0, hence Y1, chatter (measured in tests/test_soed.py and docs/notes/ch5.md).
+  update() then needs the offset `mu` (the printed form is the only one that uses it).
+- Gains: the printed B1 = diag[160, 160, 100], B2 = diag[520, 520, 200], B3 = diag[1e-2, 1e-2, 1e-1]
+  (Table 5.2's text) are the defaults. Read in Levant's form, B3 = 1.1 L gives L = 9e-3 m/s^3 (x, y) and
+  9e-2 (z): the differentiator is exact only for a leader whose jerk stays below that, which holds for the
+  slow leader of the chapter (a 20 s quintic: peak jerk 1.5e-2 m/s^3 in x, 2.3e-3 in y, 1.5e-2 in z), so
+  the acceleration estimate of x lags at the jerk peaks. levant_gains(L) builds Levant's standard set.
+
+Discrete time: forward Euler at the control period with the measurement held over it, split into
+`substeps` equal sub-steps (default 1: the update at the control period); update() returns the estimate
+at the measurement's time, i.e. the state before the step. The first update starts
+Y0 at the measurement with Y1 = Y2 = 0 (the leader is at rest at t = 0). Every power is of an absolute
+value, so nothing can leave the estimator non-finite for a finite measurement; a non-finite measurement
+is ignored (the estimate coasts on Y1, Y2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# the gains printed with Table 5.2 (thesis order x, y, z)
+THESIS_B1 = np.array([160.0, 160.0, 100.0])
+THESIS_B2 = np.array([520.0, 520.0, 200.0])
+THESIS_B3 = np.array([1e-2, 1e-2, 1e-1])
+LEVANT_LAMBDA = (1.1, 1.5, 2.0)   # (l0, l1, l2) of Levant (2003) for the second-order differentiator
+PI1_MODES = ("leader", "printed")
+
+
+def levant_gains(lipschitz, lambdas=LEVANT_LAMBDA):
+    """Levant's standard (B1, B2, B3) = (l2 L^(1/3), l1 L^(1/2), l0 L) for |f'''| <= L (scalar or per axis)."""
+    L = np.broadcast_to(np.asarray(lipschitz, float), (3,)).copy()
+    if np.any(L <= 0) or not np.all(np.isfinite(L)):
+        raise ValueError(f"the Lipschitz bound L must be finite and > 0 (got {L})")
+    l0, l1, l2 = lambdas
+    return l2 * np.cbrt(L), l1 * np.sqrt(L), l0 * L
+
+
+def _gain(v, name):
+    v = np.broadcast_to(np.asarray(v, float), (3,)).copy()
+    if np.any(v <= 0) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be three finite numbers > 0 (got {v})")
+    return v
+
+
+class LevantDifferentiator:
+    """SOED (5.11) over arrays (N, 3) (or (3,)): update(measurement, dt) -> (pos, vel, acc) estimates."""
+
+    def __init__(self, B1=THESIS_B1, B2=THESIS_B2, B3=THESIS_B3, *, pi1: str = "leader", mu=(0.0, 0.0, 0.0),
+                 substeps: int = 1):
+        if pi1 not in PI1_MODES:
+            raise ValueError(f"unknown pi1 {pi1!r}; known: {', '.join(PI1_MODES)}")
+        if int(substeps) < 1:
+            raise ValueError("substeps must be >= 1")
+        self.B1, self.B2, self.B3 = _gain(B1, "B1"), _gain(B2, "B2"), _gain(B3, "B3")
+        self.pi1 = pi1
+        self.mu = np.broadcast_to(np.asarray(mu, float), (3,)).copy()
+        self.substeps = int(substeps)
+        self.reset()
+
+    def reset(self) -> None:
+        self.y0 = self.y1 = self.y2 = None
+
+    @property
+    def state(self):
+        return self.y0, self.y1, self.y2
+
+    def update(self, measurement, dt: float):
+        """Take the measurement at t_k and advance to t_k + dt; returns (Y0, Y1, Y2) at t_k.
+
+        The returned estimates are the state at the measurement's time (predicted by the previous
+        update); the state after the Euler step belongs to t_k + dt and is returned by the next call.
+        Returning the advanced state instead would lead the signal by dt (an error of dt * P_L'' in Y1);
+        as returned, Y1 still leads by dt / 2, the Euler step's own bias."""
+        m = np.asarray(measurement, float)
+        if m.shape[-1] != 3:
+            raise ValueError("the measurement is a position (..., 3)")
+        if not (dt > 0 and np.isfinite(dt)):
+            raise ValueError(f"dt must be a positive number of seconds (got {dt!r})")
+        if self.y0 is None or self.y0.shape != m.shape:
+            self.y0 = np.where(np.isfinite(m), m, 0.0)
+            self.y1 = np.zeros(m.shape)
+            self.y2 = np.zeros(m.shape)
+            return self.y0.copy(), self.y1.copy(), self.y2.copy()
+        ok = np.isfinite(m)
+        m = np.where(ok, m, self.y0)           # a lost measurement: the first line just integrates Y1
+        # Pi_1's reference: P_L (flown) or the printed x_d = P_L - mu
+        r = m if self.pi1 == "leader" else m - self.mu
+        h = dt / self.substeps
+        y0, y1, y2 = self.y0, self.y1, self.y2
+        B1, B2, B3 = self.B1, self.B2, self.B3
+        for _ in range(self.substeps):
+            e0 = y0 - m
+            v0 = -B1 * np.abs(y0 - r) ** (2.0 / 3.0) * np.sign(e0) + y1            # (5.11) line 1
+            e1 = y1 - v0
+            v1 = -B2 * np.sqrt(np.abs(e1)) * np.sign(e1) + y2                       # (5.11) line 2
+            a2 = -B3 * np.sign(y2 - v1)                                             # (5.11) line 3
+            y0 = y0 + h * v0
+            y1 = y1 + h * v1
+            y2 = y2 + h * a2
+        now = self.y0.copy(), self.y1.copy(), self.y2.copy()
+        self.y0, self.y1, self.y2 = y0, y1, y2
+        return now
