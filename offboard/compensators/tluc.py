@@ -1,0 +1,124 @@
+"""Three-loop uncertainty compensator (TLUC), thesis Ch. 4.3, eqs. (4.8)-(4.12).
+
+    eta1(t) = Gamma(t - tau)                                    (4.8)  main loop: time delay estimation
+    eta2(t) = Gamma(t - tau) - eta1(t - tau)                    (4.11) = Gamma(t - tau) - Gamma(t - 2 tau)
+    eta3(t) = Gamma(t - tau) - eta1(t - tau) - eta2(t - tau)    (4.12) = Gamma(t-tau) - 2 Gamma(t-2tau) + Gamma(t-3tau)
+    Gamma_hat(t) = eta1 + eta2 + eta3                           (4.10) = 3 G(t-tau) - 3 G(t-2tau) + G(t-3tau)
+
+The total is the quadratic extrapolation of Gamma from its last three delayed values, whose error is the
+third difference (4.13) and is bounded by 4 gamma tau (4.16) for a Lipschitz Gamma. Each loop uses the
+delayed estimates of the previous loops, so the loops are a finite impulse response in Gamma(t - tau):
+stable whenever Gamma(t - tau) does not itself depend on the estimate (docs/compensator-stability.md):
+
+- acceleration="printed" (4.9): the second difference measures the acceleration around t - 2 tau but is
+  paired with U(t - tau), which contains -Gamma_hat(t - tau): TLUC estimator polynomial
+  z^5 - 3 z^4 + 4.5 z^3 - z^2 - z + 0.5, |z| = 1.88. Unstable. "velocity" (flown) is aligned.
+- inputs="commanded" on x, y: the U4, U5 the law asked for reach the vehicle only through the attitude loop;
+  their gap to what the tilted thrust gave enters the estimate and is extrapolated with gains 3, -3, 1:
+  |z| = 1.43 with a 40 rad/s second-order attitude lag. With "applied" (flown) estimating on x, y is sound.
+- Noise and model error: the gains 3 / -3 / 1 give white measurement noise an rms gain of sqrt(19) = 4.4
+  (TDE: 1), and a nominal input gain error G_true / G = 1 + d enters the estimator as
+  z^3 + 3 d z^2 - 3 d z + d, stable only for -1/2 < d < 1/7 (TDE: z + d, -1 < d < 1; closed loop at
+  lambda = 6: 0.53 < G_true / G < 1.14). The misprinted I_x of Table 4.1 as the truth (G_true / G = 0.1 on
+  roll) is outside it.
+
+Forms: form="sound" (flown): acceleration "velocity", inputs "applied", all channels. form="printed":
+acceleration "printed" (4.9), inputs "commanded". loops=1 (TDE), 2 or 3 (printed) truncates (4.10).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from offboard.compensators.base import Compensator, StepRecord
+from offboard.compensators.hpc import MeasurementFilter
+from offboard.compensators.tde import DelayedPerturbation
+
+FORMS = {
+    "sound": {"acceleration": "velocity", "inputs": "applied"},
+    "printed": {"acceleration": "printed", "inputs": "commanded"},
+}
+
+
+def tluc_loops(gamma_delayed, eta1_prev, eta2_prev, *, loops: int = 3, primed1=True, primed2=True):
+    """One period of the TLUC loop arithmetic (4.8), (4.11), (4.12) (shared with the stability analysis).
+
+    gamma_delayed: Gamma(t - tau); eta1_prev, eta2_prev: eta1(t - tau), eta2(t - tau).
+    primed1 / primed2: whether eta1(t - tau) / eta2(t - tau) existed (at the start the loops come in one
+    period after another instead of extrapolating from zeros).
+    Returns (eta1, eta2, eta3). Works on floats or arrays.
+    """
+    eta1 = gamma_delayed                                                        # (4.8)
+    eta2 = np.where(primed1 and loops >= 2, gamma_delayed - eta1_prev, 0.0)     # (4.11)
+    eta3 = np.where(primed2 and loops >= 3, gamma_delayed - eta1_prev - eta2_prev, 0.0)  # (4.12)
+    return eta1, eta2, eta3
+
+
+class ThreeLoopCompensator(Compensator):
+    """TLUC (4.8)-(4.12); signals 'eta1', 'eta2', 'eta3', 'total'.
+
+    form: "sound" (default) or "printed"; acceleration / inputs override it (DelayedPerturbation).
+    loops: how many loops of (4.10) are summed (3 as printed). filter_hz: None (printed) or the cutoff of a
+    first-order low-pass on Gamma(t - tau) before the loops. channels: 1 where the estimate is applied.
+    """
+
+    name = "tluc"
+    loops = ("eta1", "eta2", "eta3")
+
+    def __init__(self, params: np.ndarray, dt: float = 0.005, *, form: str = "sound", acceleration: str | None = None,
+                 inputs: str | None = None, loops: int = 3, filter_hz: float | None = None,
+                 channels=(1, 1, 1, 1, 1, 1)):
+        super().__init__(params, dt)
+        if form not in FORMS:
+            raise ValueError(f"unknown TLUC form {form!r}; known: {', '.join(FORMS)}")
+        if loops not in (1, 2, 3):
+            raise ValueError("loops must be 1, 2 or 3")
+        opts = dict(FORMS[form])
+        if acceleration is not None:
+            opts["acceleration"] = acceleration
+        if inputs is not None:
+            opts["inputs"] = inputs
+        mask = np.asarray(channels, float)
+        if mask.shape != (6,) or not np.all(np.isfinite(mask)):
+            raise ValueError("channels must be six numbers over [phi, theta, psi, x, y, z]")
+        self.form = form
+        self.options = opts
+        self.n_loops = int(loops)
+        self.mask = mask
+        self.filter = MeasurementFilter(filter_hz, dt)
+        self.filter_hz = filter_hz
+        self.delayed = DelayedPerturbation(opts["acceleration"], opts["inputs"], dt)
+        self.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self.delayed.reset()
+        self.filter.reset()
+        self._eta1 = None
+        self._eta2 = None
+
+    def estimate(self, t, X, Xdot):
+        shape = np.shape(X)
+        g = self.delayed.gamma(X, Xdot)
+        if g is None:
+            zero = np.zeros(shape)
+            self._signals = {"total": zero, "eta1": zero, "eta2": zero, "eta3": zero}
+            return zero
+        g = self.filter(g)
+        p1, p2 = self._eta1 is not None, self._eta2 is not None
+        e1p = self._eta1 if p1 else np.zeros(shape)
+        e2p = self._eta2 if p2 else np.zeros(shape)
+        e1, e2, e3 = tluc_loops(g, e1p, e2p, loops=self.n_loops, primed1=p1, primed2=p2)
+        e1, e2, e3 = e1 * self.mask, e2 * self.mask, e3 * self.mask
+        total = e1 + e2 + e3                                                     # (4.10)
+        if not np.all(np.isfinite(total)):
+            e1, e2, e3 = (np.where(np.isfinite(a), a, 0.0) for a in (e1, e2, e3))
+            total = e1 + e2 + e3
+        # eta2 is primed once eta1(t - tau) existed, eta3 once eta2(t - tau) did
+        self._eta1 = e1
+        self._eta2 = e2 if p1 else None
+        self._signals = {"total": total, "eta1": e1, "eta2": e2, "eta3": e3}
+        return total
+
+    def record(self, rec: StepRecord) -> None:
+        self.delayed.record(rec)
