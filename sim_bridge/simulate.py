@@ -3,8 +3,8 @@
 The loop, per control period tau (default 5 ms): the true state is measured (delay, noise), the
 controller steps on it, its command is held for tau while the plant integrates (2.22) at the physics
 rate with the period's perturbations. The same loop flies one vehicle or N vehicles at once (the
-controller then steps (N, 6) arrays); simulate() returns the full log of one flight, simulate_batch()
-running error statistics of many.
+controller then steps (N, 6) arrays); simulate() returns the full log of one flight,
+sim_bridge.batch.simulate_batch() running error statistics of many.
 
 A flight that diverges (non-finite state, tilt past 89 deg, flown away) stops there: the log says when
 and why, and every report that uses it says so too.
@@ -16,16 +16,44 @@ import math
 import time
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from offboard.controllers.base import Controller
 from offboard.model.vehicle import Vehicle
 from offboard.references.base import Reference
 from offboard.types import State
-from sim_bridge.perturbations import PerturbationSet
+from sim_bridge.perturbations import (
+    Gusts,
+    MeasurementDelay,
+    PayloadChange,
+    PerturbationSet,
+    RotorFault,
+    SensorNoise,
+)
 from sim_bridge.plant import TruthPlant
 
 CHANNELS = ("phi", "theta", "psi", "x", "y", "z")
+# TruthPlant.divergence()'s defaults: tilt past 89 deg or farther than 1 km from the origin
+DIVERGENCE_TILT = math.radians(89.0)
+DIVERGENCE_DISTANCE = 1000.0
+
+
+@numba.njit(cache=True)
+def _may_diverge(S, max_tilt, trip_r2):
+    """True if any vehicle of S (N, 12) may have diverged: a non-finite state, |phi| or |theta| past
+    max_tilt, or a squared distance past trip_r2. Conservative (a superset of TruthPlant.divergence())."""
+    for i in range(S.shape[0]):
+        acc = 0.0
+        for j in range(12):
+            acc += S[i, j]
+        if not math.isfinite(acc):
+            return True
+        if abs(S[i, 0]) > max_tilt or abs(S[i, 1]) > max_tilt:
+            return True
+        if S[i, 3] * S[i, 3] + S[i, 4] * S[i, 4] + S[i, 5] * S[i, 5] > trip_r2:
+            return True
+    return False
 
 
 def wrap(a):
@@ -106,6 +134,37 @@ def _initial_state(reference: Reference, initial_state) -> np.ndarray:
     return s
 
 
+def _stack_signal(vals: list):
+    """One controller signal over a flight: entry k is the value of step k with a leading vehicle axis of
+    one dropped ((1, 6) -> (6,)); None when the entries do not stack (a shape changed in flight).
+    The common case (same-shape arrays of one vehicle) is one concatenate; else np.asarray of the entries."""
+    try:
+        out = np.concatenate(vals, axis=0)
+        if out.shape[0] == len(vals):   # every entry had a leading axis of one
+            return out
+    except ValueError:                  # scalars, or the trailing shape changed
+        pass
+    entries = []
+    for v in vals:
+        arr = np.asarray(v)
+        entries.append(arr[0] if arr.ndim and arr.shape[0] == 1 else arr)
+    try:
+        return np.asarray(entries)
+    except ValueError:
+        return None
+
+
+def _fixed_inputs(pert: PerturbationSet) -> bool:
+    """Whether pert.plant_inputs returns the same object every period (no gusts, no timed events)."""
+    return type(pert) is PerturbationSet and not pert.of(Gusts) and not pert.of(PayloadChange) \
+        and not pert.of(RotorFault)
+
+
+def _exact_measurement(pert: PerturbationSet) -> bool:
+    """Whether pert.measurement is the identity (no delay, no noise)."""
+    return type(pert) is PerturbationSet and not pert.of(MeasurementDelay) and not pert.of(SensorNoise)
+
+
 def simulate(controller: Controller, reference: Reference, duration: float | None = None, *,
              truth: Vehicle | None = None, perturbations=(), seed: int = 0, physics_dt: float = 0.001,
              initial_state=None, log_signals: bool = True) -> FlightLog:
@@ -135,36 +194,52 @@ def simulate(controller: Controller, reference: Reference, duration: float | Non
     X, Xdot = plant.X.copy(), plant.Xdot.copy()
     controller.reset(State(0.0, X, Xdot))
     k_end = steps
+    # Per-period overhead kept out of the loop (same numbers, fewer Python calls): the constant plant
+    # inputs are fetched once when nothing in them changes, an exact measurement is not routed through
+    # the perturbation set, and divergence is a compiled scalar test; its cause is asked for only when
+    # that test trips (it trips on a superset of plant.divergence()'s conditions).
+    fixed = pert.plant_inputs(0.0, plant) if _fixed_inputs(pert) else None
+    exact = _exact_measurement(pert)
+    max_tilt, max_dist = DIVERGENCE_TILT, DIVERGENCE_DISTANCE
+    trip_r2 = (max_dist * (1.0 - 1e-9)) ** 2
+    step, sample, plant_step = controller.step, reference.sample, plant.step
     for k in range(steps):
         t = k * dt
-        X, Xdot = plant.X.copy(), plant.Xdot.copy()
-        Xm, Xdm = pert.measurement(X, Xdot)
-        ref = reference.sample(t)
-        cmd = controller.step(State(t, Xm, Xdm), ref)
-        inputs = pert.plant_inputs(t, plant)
+        state = plant.state
+        X, Xdot = state[:, 0:6].copy(), state[:, 6:12].copy()
+        if exact:
+            Xm, Xdm = X, Xdot
+        else:
+            Xm, Xdm = pert.measurement(X, Xdot)
+        ref = sample(t)
+        cmd = step(State(t, Xm, Xdm), ref)
+        inputs = fixed if fixed is not None else pert.plant_inputs(t, plant)
         t_log[k] = t
         X_log[k], Xd_log[k] = X[0], Xdot[0]
         Xdes_log[k, 0:3] = cmd.attitude[0]
         Xdes_log[k, 3:6] = ref.pos
         ucmd[k] = cmd.u[0]
         if log_signals:
+            # references, as the first loop kept them: a stack gives new signal arrays every period
             for key, val in controller.signals.items():
-                arr = np.asarray(val)
-                sig_log.setdefault(key, []).append(arr[0] if arr.ndim and arr.shape[0] == 1 else arr)
-        rs = plant.step(cmd.u, dt, inputs)
+                lst = sig_log.get(key)
+                if lst is None:
+                    lst = sig_log[key] = []
+                lst.append(val)
+        rs = plant_step(cmd.u, dt, inputs)
         uapp[k], om[k], sat[k] = rs.u_applied[0], rs.omega[0], rs.saturated[0]
-        cause = plant.divergence()[0]
-        if cause:
-            diverged, diverged_at, k_end = cause, t + dt, k + 1
-            pert.log.append(f"t={t + dt:.3f}s diverged: {cause}")
-            break
+        if _may_diverge(plant.state, max_tilt, trip_r2):
+            cause = plant.divergence(max_tilt=max_tilt, max_distance=max_dist)[0]
+            if cause:
+                diverged, diverged_at, k_end = cause, t + dt, k + 1
+                pert.log.append(f"t={t + dt:.3f}s diverged: {cause}")
+                break
     sl = slice(0, k_end)
     signals = {}
     for key, vals in sig_log.items():
-        try:
-            signals[key] = np.asarray(vals[:k_end])
-        except ValueError:
-            continue
+        arr = _stack_signal(vals[:k_end])
+        if arr is not None:
+            signals[key] = arr
     return FlightLog(
         controller=getattr(controller, "name", type(controller).__name__),
         reference=getattr(reference, "name", type(reference).__name__), dt=dt,

@@ -1,0 +1,265 @@
+"""Core speed figures of quadstation (a script, not a test):
+
+    uv run python benchmarks/bench_core.py [--json PATH] [--quick]
+
+Prints (and with --json writes):
+  controller_step_us     per stack in registry.available(): median and p99 microseconds of one
+                         controller.step(state, reference) -> Command, on a state moving along the circle
+  sim_realtime_factor    simulated seconds per wall second of one simulate() flight (1 kHz physics, 200 Hz
+                         control) of the heaviest stack (largest median step), 30 s circle
+  batch_vehicle_seconds_per_s   the best, over the vehicle counts and process counts tried, of
+                         vehicle-seconds simulated per wall second by the Monte-Carlo batch
+  reproduce_wall_s       wall time of `quadstation reproduce` (None when it is missing or fails)
+with the machine's facts and the details of every measurement. Medians over repeats; the machines these
+run on are shared and noisy, so the figures are indicative (see benchmarks/README.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import datetime as _dt
+import io
+import json
+import math
+import os
+import platform
+import pstats
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from offboard.controllers.registry import available, make_controller  # noqa: E402
+from offboard.montecarlo import Variations, run_montecarlo  # noqa: E402
+from offboard.references.circle import Circle  # noqa: E402
+from offboard.types import State  # noqa: E402
+from sim_bridge.batch import simulate_batch  # noqa: E402
+from sim_bridge.simulate import simulate  # noqa: E402
+
+TARGETS = {"controller_step_us_median": 50.0, "sim_realtime_factor": 100.0, "batch_vehicle_seconds_per_s": 1e4}
+
+
+def machine() -> dict:
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    return {
+        "date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu_count": os.cpu_count(),
+        "numba_threads": numba.get_num_threads(), "numba_threading_layer": _threading_layer(),
+        "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
+        "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+        "load_average": load,
+    }
+
+
+def _threading_layer() -> str | None:
+    try:
+        return numba.threading_layer()
+    except ValueError:  # no parallel function has run yet
+        return None
+
+
+# --- controller step ---------------------------------------------------------------------------------
+def moving_states(n: int, dt: float = 0.005):
+    """States along the circle with a small attitude wiggle and tracking error, so the branches of the
+    laws (sign changes, limits, filters) are exercised; and the references at the same times."""
+    ref = Circle()
+    rng = np.random.default_rng(0)
+    states, refs = [], []
+    for k in range(n):
+        t = k * dt
+        r = ref.sample(t)
+        X = np.zeros(6)
+        Xdot = np.zeros(6)
+        X[3:6] = r.pos + 0.01 * np.array([math.sin(3 * t), math.cos(2 * t), math.sin(t)])
+        Xdot[3:6] = r.vel
+        X[0:3] = 0.05 * np.array([math.sin(7 * t), math.cos(5 * t), 0.1 * math.sin(t)])
+        Xdot[0:3] = 0.3 * np.array([math.cos(7 * t), -math.sin(5 * t), 0.0]) + 0.01 * rng.normal(size=3)
+        states.append(State(t, X, Xdot))
+        refs.append(r)
+    return states, refs
+
+
+def bench_controller_steps(n_steps: int, warmup: int, passes: int) -> dict:
+    """Per stack, the median over `passes` passes of each pass's median and p99 (a busy second of the
+    machine spoils one pass, not the figure)."""
+    runs = [_step_pass(n_steps, warmup) for _ in range(passes)]
+    return {name: {key: round(float(np.median([r[name][key] for r in runs])), 2) for key in ("median", "p99")}
+            for name in runs[0]}
+
+
+def _step_pass(n_steps: int, warmup: int) -> dict:
+    states, refs = moving_states(warmup + n_steps)
+    out = {}
+    for name in available():
+        c = make_controller(name)
+        c.reset(states[0])
+        for k in range(warmup):
+            c.step(states[k], refs[k])
+        ts = np.empty(n_steps)
+        pc = time.perf_counter_ns
+        step = c.step
+        for j in range(n_steps):
+            k = warmup + j
+            a = pc()
+            step(states[k], refs[k])
+            ts[j] = pc() - a
+        us = ts / 1e3
+        out[name] = {"median": float(np.median(us)), "p99": float(np.percentile(us, 99))}
+    return out
+
+
+# --- one flight --------------------------------------------------------------------------------------
+def bench_flight(stack: str, duration: float, repeats: int) -> dict:
+    simulate(make_controller(stack), Circle(), 1.0)  # compile / warm
+    walls, diverged = [], ""
+    for _ in range(repeats):
+        log = simulate(make_controller(stack), Circle(), duration)
+        walls.append(log.wall_s)
+        diverged = log.diverged
+    flown = duration if not diverged else float(log.t[-1])
+    w = float(np.median(walls))
+    return {"stack": stack, "duration_s": duration, "wall_s": round(w, 4), "walls": [round(x, 4) for x in walls],
+            "realtime_factor": round(flown / w, 1), "diverged": diverged}
+
+
+# --- batch -------------------------------------------------------------------------------------------
+def bench_batch(stack: str, ns: list[int], duration: float, repeats: int, workers_list: list[int]) -> dict:
+    runs = []
+    simulate_batch(make_controller(stack), Circle(), 0.05, n=300)       # compile the threaded kernels
+    for workers in workers_list:
+        for n in ns:
+            walls = []
+            fails = 0
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                res = run_montecarlo([stack], n, duration=duration, seed=1, variations=Variations(),
+                                     workers=workers, chunk=max(1, math.ceil(n / workers)))
+                walls.append(time.perf_counter() - t0)
+                fails = res.results[stack].failures
+            w = float(np.median(walls))
+            runs.append({"n": n, "workers": workers, "duration_s": duration, "wall_s": round(w, 3),
+                         "vehicle_seconds_per_s": round(n * duration / w, 1), "failures": fails})
+            print(f"  batch {stack} n={n} workers={workers}: {n * duration / w:,.0f} vehicle-s/s "
+                  f"(wall {w:.2f} s, {fails} diverged and parked)", flush=True)
+    best = max(runs, key=lambda r: r["vehicle_seconds_per_s"])
+    out = {"stack": stack, "runs": runs, "best": best}
+    if any(w != 1 for w in workers_list):
+        # what every multi-process run above paid before flying: spawning the workers and loading numba
+        t0 = time.perf_counter()
+        run_montecarlo([stack], 2, duration=0.01, seed=1, workers=2, chunk=1)
+        startup = time.perf_counter() - t0
+        out["pool_startup_s"] = round(startup, 2)
+        for r in runs:
+            if r["workers"] != 1 and r["wall_s"] > startup:
+                r["vehicle_seconds_per_s_excl_startup"] = round(r["n"] * duration / (r["wall_s"] - startup), 1)
+    return out
+
+
+def profile_batch(stack: str, n: int, duration: float) -> dict:
+    """Where the time of one in-process batch goes (cProfile tottime shares of the top functions)."""
+    draws = Variations().draw(n, 1)
+    from offboard.model.vehicle import rolling_spider
+
+    truths = draws.truths(rolling_spider())
+    ctrl = make_controller(stack)
+    pr = cProfile.Profile()
+    pr.enable()
+    simulate_batch(ctrl, Circle(), duration, truths=truths, wind=draws.wind, gust_std=draws.gust_std,
+                   noise_scale=draws.noise_scale, delay=draws.delay, seed=1)
+    pr.disable()
+    st = pstats.Stats(pr, stream=io.StringIO())
+    total = sum(v[2] for v in st.stats.values())
+    rows = sorted(((v[2], f"{Path(k[0]).name}:{k[2]}") for k, v in st.stats.items()), reverse=True)[:10]
+    return {"n": n, "duration_s": duration, "total_s": round(total, 3),
+            "top_tottime_share": {name: round(t / total, 3) for t, name in rows}}
+
+
+# --- reproduce ---------------------------------------------------------------------------------------
+def bench_reproduce(quick: bool) -> dict:
+    cmd = [sys.executable, "-m", "offboard.cli", "reproduce", "--help"]
+    try:
+        ok = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        ok = False
+    if not ok:
+        return {"wall_s": None, "note": "quadstation reproduce is not available in this tree"}
+    with tempfile.TemporaryDirectory() as tmp:
+        run = [sys.executable, "-m", "offboard.cli", "reproduce", "--out", tmp] + (["--quick"] if quick else [])
+        t0 = time.perf_counter()
+        p = subprocess.run(run, cwd=ROOT, capture_output=True, text=True, timeout=3600)
+        wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        return {"wall_s": None, "mode": "quick" if quick else "full", "returncode": p.returncode,
+                "note": "quadstation reproduce failed: " + (p.stderr.strip().splitlines() or ["?"])[-1][:300]}
+    return {"wall_s": round(wall, 2), "mode": "quick" if quick else "full", "command": " ".join(run[1:])}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON here")
+    ap.add_argument("--quick", action="store_true", help="fewer steps, shorter flights, one batch size")
+    ap.add_argument("--no-reproduce", action="store_true", help="skip timing quadstation reproduce")
+    ap.add_argument("--batch-stack", default="erlsm",
+                    help="stack of the batch figure (default %(default)s: it flies every default variation, "
+                         "so no vehicle is parked)")
+    ap.add_argument("--batch-n", default=None, help="comma-separated vehicle counts to try")
+    ap.add_argument("--workers", default=None, help="comma-separated process counts to try (default 1,2)")
+    args = ap.parse_args(argv)
+    q = args.quick
+    facts = machine()
+    print(f"machine: {facts['cpu_count']} CPUs, numpy {facts['numpy']}, numba {facts['numba']} "
+          f"({facts['numba_threads']} threads), load {facts['load_average']}", flush=True)
+
+    steps = bench_controller_steps(1000 if q else 5000, 200 if q else 500, 1 if q else 3)
+    for name, v in steps.items():
+        print(f"  step {name:16s} median {v['median']:7.1f} us   p99 {v['p99']:7.1f} us", flush=True)
+    heaviest = max(steps, key=lambda s: steps[s]["median"])
+    flights = {}
+    for name in dict.fromkeys([heaviest, "hpc-erlsm", "erlsm"]):
+        if name in steps:
+            flights[name] = bench_flight(name, 10.0 if q else 30.0, 1 if q else 3)
+            f = flights[name]
+            print(f"  flight {name}: {f['realtime_factor']}x real time (wall {f['wall_s']} s for "
+                  f"{f['duration_s']} s){' DIVERGED: ' + f['diverged'] if f['diverged'] else ''}", flush=True)
+    flight = flights[heaviest]
+    stack = args.batch_stack if args.batch_stack in available() else heaviest
+    ns = ([int(x) for x in args.batch_n.split(",")] if args.batch_n
+          else ([1000] if q else [500, 1000, 2000, 4000, 8000]))
+    workers = [int(x) for x in args.workers.split(",")] if args.workers else ([1] if q else [1, 2])
+    batch = bench_batch(stack, ns, 1.0 if q else 2.0, 1 if q else 2, workers)
+    prof = profile_batch(stack, batch["best"]["n"] if batch["best"]["workers"] == 1 else ns[-1], 0.5 if q else 1.0)
+    print("  batch profile (tottime share): " + ", ".join(f"{k} {v:.0%}"
+                                                         for k, v in prof["top_tottime_share"].items()), flush=True)
+    repro = {"wall_s": None, "note": "skipped (--no-reproduce)"} if args.no_reproduce else bench_reproduce(q)
+    print(f"  reproduce: {repro}", flush=True)
+
+    result = {
+        "controller_step_us": steps,
+        "sim_realtime_factor": flight["realtime_factor"],
+        "batch_vehicle_seconds_per_s": batch["best"]["vehicle_seconds_per_s"],
+        "reproduce_wall_s": repro["wall_s"],
+        "details": {"flight": flight, "flights": flights, "batch": batch, "batch_profile": prof, "reproduce": repro,
+                    "quick": q, "targets": TARGETS},
+        "machine": facts | {"load_average_end": os.getloadavg() if hasattr(os, "getloadavg") else None},
+    }
+    print(json.dumps({k: result[k] for k in ("sim_realtime_factor", "batch_vehicle_seconds_per_s",
+                                             "reproduce_wall_s")}))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

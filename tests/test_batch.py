@@ -1,0 +1,232 @@
+"""The batch engine (sim_bridge.batch) against single flights, and the single-flight loop's numerics.
+
+Sign-switching stacks started at an exact hover are knife-edge: sign(S) turns a 1e-18 N m rounding
+difference of the plant's numpy mixer into a full reaching torque. So batch-vs-single comparisons fly
+under the thesis sine perturbation (which breaks that symmetry from t = 0); the batch's own rows are
+compared bit for bit (a row's numbers do not depend on the other rows).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from offboard.controllers.registry import make_controller
+from offboard.model.vehicle import rolling_spider
+from offboard.references.circle import Circle
+from offboard.types import State
+from sim_bridge.batch import _rk4_rows, _stage_tables, simulate_batch
+from sim_bridge.perturbations import (
+    Gusts,
+    MeasurementDelay,
+    PerturbationSet,
+    SensorNoise,
+    Wind,
+    thesis_sine,
+)
+from sim_bridge.plant import TruthPlant, _rk4_kernel
+from sim_bridge.simulate import simulate
+
+STACK = "hpc-erlsm"
+
+
+def _rms_array(log):
+    return np.array(list(log.rms().values()))
+
+
+# --- the single-flight loop: same numbers as before its overhead was removed --------------------------
+def _reference_loop(controller, reference, duration, perturbations=(), seed=0, initial_state=None):
+    """The loop of simulate() as first written (no fast paths): the oracle for the optimised one."""
+    init = np.r_[np.zeros(3), reference.start, np.zeros(6)] if initial_state is None else initial_state
+    plant = TruthPlant(controller.vehicle, initial_state=init)
+    pert = PerturbationSet(perturbations, seed)
+    pert.start(plant, controller.dt)
+    steps = int(round(duration / controller.dt)) + 1
+    controller.reset(State(0.0, plant.X.copy(), plant.Xdot.copy()))
+    Xs, us, sig = [], [], []
+    for k in range(steps):
+        t = k * controller.dt
+        X, Xdot = plant.X.copy(), plant.Xdot.copy()
+        Xm, Xdm = pert.measurement(X, Xdot)
+        ref = reference.sample(t)
+        cmd = controller.step(State(t, Xm, Xdm), ref)
+        inputs = pert.plant_inputs(t, plant)
+        Xs.append(X[0])
+        us.append(cmd.u[0].copy())
+        sig.append(np.asarray(controller.signals["S"])[0].copy())
+        plant.step(cmd.u, controller.dt, inputs)
+        if plant.divergence()[0]:
+            break
+    return np.array(Xs), np.array(us), np.array(sig)
+
+
+TUMBLING = np.r_[1.2, np.zeros(5), 15.0, np.zeros(5)]   # 69 deg of roll, rolling on at 15 rad/s
+
+
+@pytest.mark.parametrize("stack,perts,init", [
+    ("erlsm", (), None),
+    (STACK, (thesis_sine(),), None),
+    ("erlsm", (SensorNoise(), MeasurementDelay(0.01), Gusts(), Wind((0.5, 0.2, 0.0))), None),
+    ("erlsm", (thesis_sine(),), TUMBLING),   # diverges after 6 periods: the divergence path
+])
+def test_simulate_matches_the_unoptimised_loop_bit_for_bit(stack, perts, init):
+    log = simulate(make_controller(stack), Circle(), 2.0, perturbations=perts, seed=3, initial_state=init)
+    X, u, S = _reference_loop(make_controller(stack), Circle(), 2.0, perts, seed=3, initial_state=init)
+    assert len(log.t) == len(X)
+    assert np.array_equal(log.X, X)
+    assert np.array_equal(log.u_cmd, u)
+    assert np.array_equal(log.signals["S"], S)
+
+
+def test_simulate_final_state_pinned():
+    """Recorded with simulate() as it was before its loop was optimised (ERLSM with the "filtered"
+    desired-angle derivatives, circle, 6 s, no perturbation; plant with mixer.allocate's rotor allocation).
+    If this fails while the test above passes, the controller or plant numerics changed, not the loop:
+    re-record from the unoptimised loop (_reference_loop)."""
+    log = simulate(make_controller("erlsm", desired_derivatives="filtered"), Circle(), 6.0, seed=3)
+    assert len(log.t) == 1201 and log.ok
+    assert log.X[-1].tolist() == [-0.01878205679894215, -0.04992905427096431, -0.00012210932867572847,
+                                  0.0007035586347506894, 0.9983010945109512, -1.0005398133334444]
+    assert log.u_cmd[-1].tolist() == [0.5512366412318596, -0.0010318256415176013, 0.005827724073389419,
+                                      -1.1096562314720547e-05]
+
+
+def test_divergence_is_reported_when_it_happens():
+    log = simulate(make_controller("erlsm"), Circle(), 3.0, initial_state=TUMBLING)
+    assert log.diverged == "tilt beyond 89 deg"
+    assert log.diverged_at == pytest.approx(0.03)
+    assert len(log.t) == 6
+
+
+def test_batch_rk4_kernel_equals_the_plant_kernel():
+    v = rolling_spider()
+    rng = np.random.default_rng(1)
+    n = 7
+    S0 = np.zeros((n, 12))
+    S0[:, 5] = -1.0
+    S0[:, 0:3] = 0.1 * rng.normal(size=(n, 3))
+    S0[:, 6:12] = 0.3 * rng.normal(size=(n, 6))
+    P = np.stack([v.scaled(mass=m).model_vector() for m in rng.uniform(0.7, 1.3, n)])
+    U = np.tile([[v.mass * 9.81, 1e-3, -2e-3, 1e-4]], (n, 1))
+    WR, W = np.full(n, 100.0), rng.normal(size=(n, 3))
+    US, AC, A0 = np.full((n, 4), 0.01), np.full((n, 6), 0.3), np.zeros((n, 6))
+    a, b = S0.copy(), S0.copy()
+    _rk4_kernel(a, U, WR, P, W, US, 6.28, 0.1, AC, 31.4, A0, 0.3, 0.001, 5)
+    sn, cs = _stage_tables(6.28, 0.1, 31.4, 0.3, 0.001, 5)
+    _rk4_rows(b, U, WR, P, W, US, sn, AC, cs, A0, 0.001, 5, 0, n)
+    assert np.array_equal(a, b)
+
+
+# --- batch against single flights --------------------------------------------------------------------
+def test_batch_equals_independent_single_flights():
+    v = rolling_spider()
+    truths = [v, v.scaled(mass=1.1, inertia=0.9), v.scaled(mass=0.9, inertia=1.2)]
+    winds = np.array([[0.3, 0.0, 0.0], [0.5, -0.3, 0.0], [-0.2, 0.8, 0.1]])
+    D = 2.0
+    b = simulate_batch(make_controller(STACK), Circle(), D, truths=truths, wind=winds,
+                       perturbations=(thesis_sine(),))
+    assert b.n == 3 and not b.diverged.any()
+    for i in range(3):
+        log = simulate(make_controller(STACK), Circle(), D, truth=truths[i],
+                       perturbations=(thesis_sine(), Wind(tuple(winds[i]))))
+        assert log.ok
+        np.testing.assert_allclose(b.rms[i], _rms_array(log), rtol=1e-6)
+        np.testing.assert_allclose(b.max_abs[i], np.abs(log.E).max(axis=0), rtol=1e-5, atol=1e-12)
+        assert b.samples[i] == len(log.t)
+        assert np.array_equal(b.saturation[i], log.saturated.sum(axis=0))
+
+
+def test_batch_per_vehicle_delay_equals_measurement_delay():
+    delays = np.array([0.0, 0.005, 0.01])
+    D = 1.0
+    b = simulate_batch(make_controller(STACK), Circle(), D, n=3, delay=delays, perturbations=(thesis_sine(),))
+    for i in range(3):
+        log = simulate(make_controller(STACK), Circle(), D,
+                       perturbations=(thesis_sine(), MeasurementDelay(delays[i])))
+        np.testing.assert_allclose(b.rms[i], _rms_array(log), rtol=1e-5)
+        if log.ok:
+            assert not b.diverged[i]
+        else:
+            assert b.causes[i] == log.diverged and b.diverged_at[i] == pytest.approx(log.diverged_at)
+
+
+def test_batch_of_one_repeats_a_noisy_single_flight_draw_for_draw():
+    perts = (SensorNoise(), Gusts(), Wind((0.3, 0.1, 0.0)), thesis_sine())
+    b = simulate_batch(make_controller("erlsm"), Circle(), 1.0, perturbations=perts, seed=5)
+    log = simulate(make_controller("erlsm"), Circle(), 1.0, perturbations=perts, seed=5)
+    np.testing.assert_allclose(b.rms[0], _rms_array(log), rtol=1e-9)
+
+
+def test_rows_do_not_depend_on_the_other_rows_bit_for_bit():
+    """Row i of a batch equals a batch of vehicle i alone, exactly (also with the threaded plant)."""
+    v = rolling_spider()
+    truths = [v.scaled(mass=0.8), v.scaled(mass=1.2, inertia=1.1), v]
+    winds = np.array([[0.2, 0.0, 0.0], [0.0, 0.4, 0.0], [-0.3, 0.3, 0.0]])
+    delays = np.array([0.005, 0.0, 0.01])
+    kw = dict(perturbations=(thesis_sine(),))
+    whole = simulate_batch(make_controller(STACK), Circle(), 1.0, truths=truths, wind=winds, delay=delays, **kw)
+    threaded = simulate_batch(make_controller(STACK), Circle(), 1.0, truths=truths, wind=winds, delay=delays,
+                              threads=2, **kw)
+    assert np.array_equal(whole.final_state, threaded.final_state)
+    for i in range(3):
+        one = simulate_batch(make_controller(STACK), Circle(), 1.0, truths=[truths[i]], wind=winds[i:i + 1],
+                             delay=delays[i:i + 1], **kw)
+        assert np.array_equal(one.final_state[0], whole.final_state[i])
+        assert np.array_equal(one.rms[0], whole.rms[i])
+
+
+def test_a_diverging_vehicle_does_not_affect_the_others():
+    v = rolling_spider()
+    truths = [v, v, v.scaled(mass=1.1), v.scaled(inertia=0.9)]
+    init = np.zeros((4, 12))
+    init[0, 0] = np.nan                       # vehicle 0: a non-finite state from the start
+    init[1, 0], init[1, 6] = 1.5, 20.0        # vehicle 1: 86 deg of roll rolling on at 20 rad/s
+    kw = dict(perturbations=(thesis_sine(),), wind=[[0.2, 0.0, 0.0]] * 2)
+    b = simulate_batch(make_controller(STACK), Circle(), 1.5, truths=truths, initial_state=init,
+                       wind=np.array([[0.0, 0, 0], [0, 0, 0], [0.2, 0, 0], [0.2, 0, 0]]),
+                       perturbations=(thesis_sine(),))
+    assert list(b.diverged) == [True, True, False, False]
+    assert b.causes[0] == "non-finite state" and b.diverged_at[0] == 0.0
+    assert b.causes[1] == "tilt beyond 89 deg" and 0.0 < b.diverged_at[1] <= 0.05
+    assert math.isnan(b.diverged_at[2]) and b.causes[2] == ""
+    assert np.all(np.isfinite(b.final_state)) and np.all(np.isfinite(b.rms[1:]))
+    assert b.failures == 2 and b.samples[0] == 0
+    alone = simulate_batch(make_controller(STACK), Circle(), 1.5, truths=truths[2:], initial_state=init[2:],
+                           **kw)
+    assert np.array_equal(alone.rms, b.rms[2:])
+    assert np.array_equal(alone.final_state, b.final_state[2:])
+    assert np.array_equal(alone.saturation, b.saturation[2:])
+
+
+def test_batch_result_fields_and_errors():
+    b = simulate_batch("erlsm", Circle(), 0.2, n=2, noise_scale=[0.0, 1.0], gust_std=[0.0, 0.2], seed=1)
+    assert b.rms.shape == (2, 6) and b.saturation.shape == (2, 4) and b.rms_position.shape == (2,)
+    assert b.vehicle_seconds == pytest.approx(2 * 41 * 0.005)
+    d = b.to_dict()
+    assert d["n"] == 2 and len(d["rms"]) == 2 and d["diverged_at"] == [None, None]
+    with pytest.raises(ValueError):
+        simulate_batch("erlsm", Circle(), 0.1, n=2, wind=np.zeros((3, 3)))
+    with pytest.raises(ValueError):
+        simulate_batch("erlsm", Circle(), 0.1, n=3, truths=[rolling_spider()] * 2)
+    with pytest.raises(ValueError):
+        simulate_batch("erlsm", Circle(), -1.0)
+
+
+def test_rotor_step_clips_and_counts_saturation():
+    from offboard.model.mixer import Mixer
+    from sim_bridge.batch import _rotor_step
+
+    v = rolling_spider()
+    mx = Mixer(v)
+    u = np.array([[v.mass * v.g, 0.0, 0.0, 0.0], [10.0 * v.max_total_thrust, 0.0, 0.0, 0.0],
+                  [v.mass * v.g, 0.0, 0.0, 0.0]])
+    n = 3
+    ua, wr, sat = np.empty((n, 4)), np.empty(n), np.zeros((n, 4), np.int64)
+    active = np.array([True, True, False])
+    _rotor_step(u, np.broadcast_to(mx.m_inv_t, (n, 4, 4)).copy(), np.broadcast_to(mx.m_t, (n, 4, 4)).copy(),
+                np.full(n, mx.w2_min), np.full(n, mx.w2_max), np.ones((n, 4)), active, ua, wr, sat)
+    assert sat.tolist() == [[0, 0, 0, 0], [1, 1, 1, 1], [0, 0, 0, 0]]
+    assert ua[1, 0] == pytest.approx(v.max_total_thrust) and ua[0, 0] == pytest.approx(v.mass * v.g)
+    assert wr[0] == pytest.approx(0.0, abs=1e-9)
