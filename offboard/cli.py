@@ -18,6 +18,12 @@ def _montecarlo(argv):
     return main(argv)
 
 
+def _sim(argv):
+    from sim_bridge.cli import main
+
+    return main(argv)
+
+
 def _controllers(argv):
     ap = argparse.ArgumentParser(prog="quadstation controllers", description="List the controller stacks.")
     ap.parse_args(argv)
@@ -54,6 +60,7 @@ def _vehicles(argv):
 
 COMMANDS = {
     "reproduce": (_reproduce, "run the thesis's simulation studies and compare with its tables"),
+    "sim": (_sim, "run the built-in simulated vehicle(s), speaking MAVLink 2 like PX4 SITL"),
     "montecarlo": (_montecarlo, "fly every stack over seeded variations and print RMS distributions"),
     "controllers": (_controllers, "list the controller stacks"),
     "vehicles": (_vehicles, "list or show vehicle descriptions"),

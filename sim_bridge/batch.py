@@ -555,7 +555,12 @@ def simulate_batch(controller: Controller | str | Callable[[], Controller], refe
             gust = gust_a * gust + gust_scale * rng.standard_normal((n, 3))
             wind_now = wind0 + gust
         if k >= stats_from:
-            _accumulate(S, cmd.attitude, np.asarray(ref.pos, float), active, sum_sq, max_abs, count)
+            att = cmd.attitude
+            raw = cmd.signals.get("attitude_raw")
+            if raw is not None:          # the outer loop's phi_d, theta_d, as simulate() judges them
+                att = att.copy()
+                att[:, 0:2] = raw
+            _accumulate(S, att, np.asarray(ref.pos, float), active, sum_sq, max_abs, count)
         nonfinite += cmd.nonfinite & active
         tilt_lim += np.asarray(cmd.tilt_limited, bool) & active
         # the plant: rotor limits of each truth, then RK4 over the period (TruthPlant.step)

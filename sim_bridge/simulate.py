@@ -70,7 +70,9 @@ class FlightLog:
     t: np.ndarray            # (K,)
     X: np.ndarray            # (K, 6) true state
     Xdot: np.ndarray         # (K, 6)
-    Xd: np.ndarray           # (K, 6) desired: [phi_d, theta_d, psi_d] from the controller, position from the reference
+    # (K, 6) desired: phi_d, theta_d as the outer loop computes them ((3.6)/(6.40), before the command filter
+    # the attitude channels track), psi_d and the position from the reference
+    Xd: np.ndarray
     u_cmd: np.ndarray        # (K, 4) the command [u1..u4] (nominal mixer, rotor-limited)
     u_applied: np.ndarray    # (K, 4) what the true rotors gave (before additive disturbances)
     omega: np.ndarray        # (K, 4) true rotor speeds
@@ -217,6 +219,10 @@ def simulate(controller: Controller, reference: Reference, duration: float | Non
         t_log[k] = t
         X_log[k], Xd_log[k] = X[0], Xdot[0]
         Xdes_log[k, 0:3] = cmd.attitude[0]
+        raw = cmd.signals.get("attitude_raw")
+        if raw is not None:
+            # judge the attitude against the outer loop's phi_d, theta_d ((3.6)/(6.40)), not the command filter's
+            Xdes_log[k, 0:2] = raw[0]
         Xdes_log[k, 3:6] = ref.pos
         ucmd[k] = cmd.u[0]
         if log_signals:

@@ -17,7 +17,7 @@ VERDICTS = {
     "soed-beats-position-only": True,
     "soed-beats-position-only-noisy": True,
     "tanh-smoother-than-sign": True,
-    "tanh-error-larger": True,             # with the command filter (sliding.py) Sign errs less, as printed
+    "tanh-error-larger": True,             # seed 1 only: over gust seeds 1-6 tanh is lower on 4 (docs/notes/ch5.md)
     "flsmc-no-saturation": False,          # rotors reach their limits (Sign chatter, attitude transients)
     "reaching-times": True,
 }

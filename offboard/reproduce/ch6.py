@@ -3,8 +3,8 @@
 Scenario (Section 6.4): Rolling Spider (Table 6.1 = Table 3.1), the trajectory (6.46) (Ch6Trajectory,
 "smooth" reading flown, the literal form beside it), d_x = d_y = d_z = 0.3 cos(10 pi t) (6.47), 5 ms control
 period, RMS over the whole flight. The stacks are offboard.controllers.sta ("ntsta", "sta") with the sound
-gains; the printed gains of Tables 6.2/6.3 are flown beside them (both diverge), with the two halves of the
-sound rule as ablations (notes). Every choice is explained in docs/notes/ch6.md.
+gains; the printed gains of Tables 6.2/6.3 are flown beside them (both fly a tilt limit cycle), with the two
+halves of the sound rule as ablations (notes). Every choice is explained in docs/notes/ch6.md.
 
 RMS: (6.48) prints (1/N sum e^2)^2, a misprint of the square root; rows e_*_rms are the root mean square
 (FlightLog.rms), rows e_*_6.48 what the printed formula gives for the same flights.
