@@ -259,6 +259,9 @@ class VehicleRuntime:
         if kind == "SET_MODE":
             self._set_mode_message(link, msg)
             return
+        if kind == "FILE_TRANSFER_PROTOCOL":
+            self._ftp_nak(link, msg)
+            return
         if kind == "PING":
             if msg.target_system == 0:
                 link.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -268,6 +271,26 @@ class VehicleRuntime:
             return
         if self.mission.handle(msg, now):
             return
+
+    # MAVLink FTP is not served: every request gets a NAK at once, so a client that tries FTP first (MAVProxy
+    # asks for @PARAM/param.pck) falls back to PARAM_REQUEST_LIST instead of waiting for a timeout.
+    FTP_NAK, FTP_OPEN_RO, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 129, 4, 7, 10
+
+    def _ftp_nak(self, link: Link, msg) -> None:
+        if msg.target_system not in (0, self.sysid):
+            return
+        req = bytes(msg.payload)
+        if len(req) < 12:
+            return
+        seq = int.from_bytes(req[0:2], "little")
+        session, opcode = req[2], req[3]
+        err = self.FTP_ERR_FILE_NOT_FOUND if opcode == self.FTP_OPEN_RO else self.FTP_ERR_UNKNOWN_COMMAND
+        # header: seq u16, session, opcode, size, req_opcode, burst_complete, padding, offset u32; then data
+        reply = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes([session, self.FTP_NAK, 1, opcode, 0, 0])
+        reply += (0).to_bytes(4, "little") + bytes([err])
+        reply = reply.ljust(251, b"\0")
+        link.send(M.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                           list(reply)))
 
     def _setpoint(self, msg, kind: str) -> None:
         v = self.vehicle

@@ -449,3 +449,26 @@ def test_cli_port_in_use_is_a_clear_error(capsys):
         assert "cannot bind" in capsys.readouterr().err
     finally:
         s.close()
+
+
+def test_mavlink_ftp_is_refused_at_once_with_a_nak(make_sim):
+    """FTP is not served; a NAK (not silence) lets MAVProxy fall back to the parameter list immediately."""
+    srv, api, gcs = make_sim()
+    # OpenFileRO (opcode 4) of @PARAM/param.pck, as MAVProxy asks first; header: seq, session, opcode, size ...
+    path = b"@PARAM/param.pck"
+    req = (7).to_bytes(2, "little") + bytes([0, 4, len(path), 0, 0, 0]) + (0).to_bytes(4, "little") + path
+    api.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(req.ljust(251, b"\0"))))
+    nak = api.wait("FILE_TRANSFER_PROTOCOL", timeout=3)
+    assert nak is not None
+    p = bytes(nak.payload)
+    assert int.from_bytes(p[0:2], "little") == 8          # seq + 1
+    assert p[3] == 129 and p[5] == 4                        # NAK of OpenFileRO
+    assert p[4] == 1 and p[12] == 10                        # one byte of data: FileNotFound
+    # any other opcode: UnknownCommand
+    api.send(M.MAVLink_file_transfer_protocol_message(0, 1, 1, list(((9).to_bytes(2, "little") + bytes([0, 5]))
+                                                                     .ljust(251, b"\0"))))
+    nak = api.wait("FILE_TRANSFER_PROTOCOL", timeout=3)
+    assert nak is not None and bytes(nak.payload)[12] == 7
+    # addressed to another system: ignored
+    api.send(M.MAVLink_file_transfer_protocol_message(0, 42, 1, list(req.ljust(251, b"\0"))))
+    assert api.wait("FILE_TRANSFER_PROTOCOL", timeout=0.5) is None

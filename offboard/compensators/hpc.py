@@ -135,6 +135,7 @@ class HierarchicalCompensator(Compensator):
         self.sm_rate = float(sm_rate)
         self.sm_step = 1.0 if self.smpc == "printed" else self.sm_rate * dt
         self.mask = mask
+        self._all_channels = bool(np.all(mask == 1.0))
         self.filter = MeasurementFilter(filter_hz, dt)
         self.filter_hz = filter_hz
         self.delayed = DelayedPerturbation(opts["acceleration"], opts["inputs"], dt)
@@ -163,9 +164,10 @@ class HierarchicalCompensator(Compensator):
         total_prev = self._total if primed else np.zeros(shape)
         ff, fb, sm = hpc_loops(g, self._ff_meas, ff_prev, sm_prev, total_prev, fb_delay=self.fb_delay,
                                smpc=self.smpc, sm_step=self.sm_step, sm_primed=primed)
-        ff, fb, sm = ff * self.mask, fb * self.mask, sm * self.mask
+        if not self._all_channels:       # skip the multiply when every channel is estimated
+            ff, fb, sm = ff * self.mask, fb * self.mask, sm * self.mask
         total = ff + fb + sm                                            # (3.16)
-        if not np.all(np.isfinite(total)):
+        if not np.isfinite(total.sum()):
             # a non-finite estimate must not reach the law: drop it and restart the loops
             total = np.where(np.isfinite(total), total, 0.0)
             ff, fb, sm = (np.where(np.isfinite(a), a, 0.0) for a in (ff, fb, sm))

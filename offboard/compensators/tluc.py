@@ -85,6 +85,7 @@ class ThreeLoopCompensator(Compensator):
         self.options = opts
         self.n_loops = int(loops)
         self.mask = mask
+        self._all_channels = bool(np.all(mask == 1.0))
         self.filter = MeasurementFilter(filter_hz, dt)
         self.filter_hz = filter_hz
         self.delayed = DelayedPerturbation(opts["acceleration"], opts["inputs"], dt)
@@ -109,9 +110,10 @@ class ThreeLoopCompensator(Compensator):
         e1p = self._eta1 if p1 else np.zeros(shape)
         e2p = self._eta2 if p2 else np.zeros(shape)
         e1, e2, e3 = tluc_loops(g, e1p, e2p, loops=self.n_loops, primed1=p1, primed2=p2)
-        e1, e2, e3 = e1 * self.mask, e2 * self.mask, e3 * self.mask
+        if not self._all_channels:       # skip the multiply when every channel is estimated
+            e1, e2, e3 = e1 * self.mask, e2 * self.mask, e3 * self.mask
         total = e1 + e2 + e3                                                     # (4.10)
-        if not np.all(np.isfinite(total)):
+        if not np.isfinite(total.sum()):
             e1, e2, e3 = (np.where(np.isfinite(a), a, 0.0) for a in (e1, e2, e3))
             total = e1 + e2 + e3
         # eta2 is primed once eta1(t - tau) existed, eta3 once eta2(t - tau) did

@@ -32,6 +32,9 @@ is ignored (the estimate coasts on Y1, Y2).
 
 from __future__ import annotations
 
+import math
+
+import numba
 import numpy as np
 
 # the gains printed with Table 5.2 (thesis order x, y, z)
@@ -49,6 +52,29 @@ def levant_gains(lipschitz, lambdas=LEVANT_LAMBDA):
         raise ValueError(f"the Lipschitz bound L must be finite and > 0 (got {L})")
     l0, l1, l2 = lambdas
     return l2 * np.cbrt(L), l1 * np.sqrt(L), l0 * L
+
+
+@numba.njit(cache=True)
+def _levant_steps(y0, y1, y2, m, r, B1, B2, B3, h, substeps):
+    """(5.11) by forward Euler, in place, elementwise over flattened arrays (one equation set)."""
+    for i in range(y0.shape[0]):
+        a, b, c = y0[i], y1[i], y2[i]
+        b1, b2, b3 = B1[i % 3], B2[i % 3], B3[i % 3]
+        for _ in range(substeps):
+            e0 = a - m[i]
+            v0 = -b1 * abs(a - r[i]) ** (2.0 / 3.0) * _sign(e0) + b            # (5.11) line 1
+            e1 = b - v0
+            v1 = -b2 * math.sqrt(abs(e1)) * _sign(e1) + c                        # (5.11) line 2
+            a2 = -b3 * _sign(c - v1)                                             # (5.11) line 3
+            a += h * v0
+            b += h * v1
+            c += h * a2
+        y0[i], y1[i], y2[i] = a, b, c
+
+
+@numba.njit(cache=True, inline="always")
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
 def _gain(v, name):
@@ -101,18 +127,11 @@ class LevantDifferentiator:
         m = np.where(ok, m, self.y0)           # a lost measurement: the first line just integrates Y1
         # Pi_1's reference: P_L (flown) or the printed x_d = P_L - mu
         r = m if self.pi1 == "leader" else m - self.mu
-        h = dt / self.substeps
-        y0, y1, y2 = self.y0, self.y1, self.y2
-        B1, B2, B3 = self.B1, self.B2, self.B3
-        for _ in range(self.substeps):
-            e0 = y0 - m
-            v0 = -B1 * np.abs(y0 - r) ** (2.0 / 3.0) * np.sign(e0) + y1            # (5.11) line 1
-            e1 = y1 - v0
-            v1 = -B2 * np.sqrt(np.abs(e1)) * np.sign(e1) + y2                       # (5.11) line 2
-            a2 = -B3 * np.sign(y2 - v1)                                             # (5.11) line 3
-            y0 = y0 + h * v0
-            y1 = y1 + h * v1
-            y2 = y2 + h * a2
         now = self.y0.copy(), self.y1.copy(), self.y2.copy()
-        self.y0, self.y1, self.y2 = y0, y1, y2
+        shape = m.shape
+        y0, y1, y2 = (np.ascontiguousarray(a, dtype=np.float64).reshape(-1).copy() for a in now)
+        _levant_steps(y0, y1, y2, np.ascontiguousarray(m, dtype=np.float64).reshape(-1),
+                      np.ascontiguousarray(r, dtype=np.float64).reshape(-1), self.B1, self.B2, self.B3,
+                      dt / self.substeps, self.substeps)
+        self.y0, self.y1, self.y2 = y0.reshape(shape), y1.reshape(shape), y2.reshape(shape)
         return now
