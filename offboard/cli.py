@@ -24,6 +24,18 @@ def _sim(argv):
     return main(argv)
 
 
+def _monitor(argv):
+    from gcs.telemetry.monitor import main
+
+    return main(argv)
+
+
+def _router(argv):
+    from gcs.telemetry.monitor import router_main
+
+    return router_main(argv)
+
+
 def _controllers(argv):
     ap = argparse.ArgumentParser(prog="quadstation controllers", description="List the controller stacks.")
     ap.parse_args(argv)
@@ -61,6 +73,8 @@ def _vehicles(argv):
 COMMANDS = {
     "reproduce": (_reproduce, "run the thesis's simulation studies and compare with its tables"),
     "sim": (_sim, "run the built-in simulated vehicle(s), speaking MAVLink 2 like PX4 SITL"),
+    "router": (_router, "run a zenoh router so services and monitors on other machines can meet"),
+    "monitor": (_monitor, "print a live table of every vehicle publishing telemetry on zenoh"),
     "montecarlo": (_montecarlo, "fly every stack over seeded variations and print RMS distributions"),
     "controllers": (_controllers, "list the controller stacks"),
     "vehicles": (_vehicles, "list or show vehicle descriptions"),
