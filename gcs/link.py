@@ -1,0 +1,783 @@
+"""The ground-station link layer: one MAVLink 2 connection, a reader thread, subscriptions and waits, our own
+HEARTBEAT, vehicle discovery and per-vehicle link health (docs/gcs.md).
+
+    link = connect("udpin://127.0.0.1:14540")     # or udpout://, tcp://, serial:///dev/ttyUSB0:57600
+    info = link.wait_vehicle(timeout=5)
+    with link.expect("COMMAND_ACK", lambda m: m.command == 400) as ack:
+        link.send(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+        reply = ack.wait(1.0)
+
+Threading model: one daemon thread per Link ("reader") waits on the transport with select() until the next
+absolute deadline (time.monotonic()) of our HEARTBEAT or of the 10 Hz health check, parses every frame with
+pymavlink's v20 `common` dialect, updates the vehicle table, then hands the message to each matching
+subscription: callbacks run on the reader thread (keep them short and never block or wait in them), while
+expectations (`expect`, `wait`) queue the message for the caller's thread. `send()` may be called from any
+thread (a lock serialises packing and the sequence number).
+
+Wait semantics: a message is delivered to an expectation only if it was parsed after the expectation was
+registered. `Link.expect(...)` registers at once (before the request is sent), so a reply that arrives between
+the send and the wait cannot slip past; `Expectation.wait()` may be called repeatedly and returns the matching
+messages in arrival order. `Link.wait(...)` registers when called and only sees later messages: use it for
+events you did not cause, and `expect` around anything you send.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+
+M = mavlink2
+URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcp://HOST:PORT", "serial:///dev/DEVICE:BAUD")
+HEALTH_PERIOD = 0.1          # s between link-health checks
+MAX_READ = 65535
+EXPECT_QUEUE = 10000         # messages buffered per expectation before the oldest are dropped
+
+
+class LinkError(OSError):
+    """The transport could not be opened or failed."""
+
+
+# --- URLs and transports ----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Url:
+    scheme: str          # "udpin" | "udpout" | "tcp" | "serial"
+    host: str            # host, or the device path for serial
+    port: int            # port, or the baud rate for serial
+
+
+_HOSTPORT = re.compile(r"^(?P<host>[^:/]*|\[[0-9a-fA-F:]+\]):(?P<port>\d+)$")
+
+
+def parse_url(url: str) -> Url:
+    """Parse a connection URL; ValueError naming the accepted forms."""
+    def bad(why: str) -> ValueError:
+        return ValueError(f"bad connection URL {url!r}: {why}; accepted forms: {', '.join(URL_FORMS)}")
+
+    if not isinstance(url, str) or "://" not in url:
+        raise bad("no scheme")
+    scheme, rest = url.split("://", 1)
+    scheme = scheme.lower()
+    if scheme == "serial":
+        dev, sep, baud = rest.rpartition(":")
+        if not sep or not dev.startswith("/") or not baud.isdigit() or int(baud) <= 0:
+            raise bad("serial needs an absolute device path and a baud rate")
+        return Url("serial", dev, int(baud))
+    if scheme not in ("udpin", "udpout", "tcp"):
+        raise bad(f"unknown scheme {scheme!r}")
+    m = _HOSTPORT.match(rest)
+    if m is None:
+        raise bad("expected HOST:PORT")
+    host, port = m.group("host").strip("[]"), int(m.group("port"))
+    if not 0 <= port <= 65535 or (port == 0 and scheme != "udpin"):
+        raise bad(f"port {port} out of range")
+    if not host:
+        host = "0.0.0.0" if scheme == "udpin" else "127.0.0.1"
+    return Url(scheme, host, port)
+
+
+class _Udp:
+    """udpin: bound to HOST:PORT; a message addressed to a system (target_system) goes to the address that
+    system was last heard from, anything else to every peer heard within `peer_timeout` (with one vehicle: the
+    last sender, as MAVSDK's udpin); nothing is sent before a peer is heard.
+    udpout: bound to an ephemeral port, sends to HOST:PORT, takes datagrams from anyone."""
+
+    MAX_PEERS = 16
+
+    def __init__(self, url: Url, peer_timeout: float = 3.0):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            if url.scheme == "udpin":
+                self.sock.bind((url.host, url.port))
+                self.remote = None
+            else:
+                self.sock.bind(("0.0.0.0" if url.host not in ("127.0.0.1", "localhost") else "127.0.0.1", 0))
+                self.remote = (url.host, url.port)
+        except OSError as exc:
+            self.sock.close()
+            raise LinkError(exc.errno, f"cannot open {url.scheme}://{url.host}:{url.port}: {exc.strerror}") from None
+        self.sock.setblocking(False)
+        self.follow = url.scheme == "udpin"
+        self.local = self.sock.getsockname()
+        self.peer_timeout = float(peer_timeout)
+        self.peers: dict[tuple, float] = {}       # address -> time.monotonic() last heard (udpin)
+        self.by_sysid: dict[int, tuple] = {}      # system id -> address it was last heard from (udpin)
+        self._lock = threading.Lock()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> list[tuple[bytes, tuple | None]]:
+        out = []
+        now = time.monotonic()
+        for _ in range(256):
+            try:
+                data, addr = self.sock.recvfrom(MAX_READ)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue          # ICMP port unreachable from an earlier send: nobody listening yet
+            if self.follow:
+                with self._lock:
+                    self.remote = addr
+                    self.peers.pop(addr, None)
+                    self.peers[addr] = now
+                    while len(self.peers) > self.MAX_PEERS:
+                        self.peers.pop(next(iter(self.peers)))
+            out.append((data, addr))
+        return out
+
+    def note(self, sysid: int, addr) -> None:
+        if self.follow and addr is not None:
+            self.by_sysid[sysid] = addr
+
+    def _targets(self, target: int) -> list:
+        if not self.follow:
+            return [self.remote]
+        if target and target in self.by_sysid:
+            return [self.by_sysid[target]]
+        now = time.monotonic()
+        with self._lock:
+            live = [a for a, t in self.peers.items() if now - t <= self.peer_timeout]
+            return live or ([self.remote] if self.remote is not None else [])
+
+    def write(self, buf: bytes, target: int = 0) -> bool:
+        ok = False
+        for addr in self._targets(target):
+            try:
+                self.sock.sendto(buf, addr)
+                ok = True
+            except OSError:
+                pass
+        return ok
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _Tcp:
+    def __init__(self, url: Url, timeout: float = 5.0):
+        try:
+            self.sock = socket.create_connection((url.host, url.port), timeout=timeout)
+        except OSError as exc:
+            raise LinkError(exc.errno, f"cannot connect tcp://{url.host}:{url.port}: {exc.strerror}") from None
+        self.sock.setblocking(False)
+        self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.local = self.sock.getsockname()
+        self.closed = False
+        self._wlock = threading.Lock()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> list[bytes]:
+        try:
+            data = self.sock.recv(MAX_READ)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError:
+            data = b""
+        if not data:
+            self.closed = True
+        return [(data, None)] if data else []
+
+    def write(self, buf: bytes, target: int = 0) -> bool:
+        """Send all of buf on the non-blocking socket, waiting for room at most 1 s."""
+        if self.closed:
+            return False
+        view = memoryview(buf)
+        end = time.monotonic() + 1.0
+        with self._wlock:
+            while view:
+                try:
+                    n = self.sock.send(view)
+                    view = view[n:]
+                except (BlockingIOError, InterruptedError):
+                    left = end - time.monotonic()
+                    if left <= 0:
+                        return False
+                    select.select([], [self.sock], [], left)
+                except OSError:
+                    return False
+        return True
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _Serial:
+    """A serial port through pyserial (pymavlink's serial dependency); not exercised by the tests."""
+
+    def __init__(self, url: Url):
+        try:
+            import serial  # noqa: PLC0415
+            self.port = serial.Serial(url.host, url.port, timeout=0, write_timeout=1.0)
+        except Exception as exc:  # pyserial raises SerialException (an OSError subclass) or ImportError
+            raise LinkError(0, f"cannot open serial://{url.host}:{url.port}: {exc}") from None
+        self.local = (url.host, url.port)
+        self.closed = False
+
+    def fileno(self) -> int:
+        return self.port.fileno()
+
+    def read(self) -> list[bytes]:
+        try:
+            data = self.port.read(self.port.in_waiting or 1)
+        except Exception:
+            self.closed = True
+            return []
+        return [(data, None)] if data else []
+
+    def write(self, buf: bytes, target: int = 0) -> bool:
+        try:
+            self.port.write(buf)
+            return True
+        except Exception:
+            return False
+
+    def close(self) -> None:
+        self.port.close()
+
+
+# --- vehicles, events, subscriptions ------------------------------------------------------------------------------
+@dataclass
+class VehicleInfo:
+    """What the HEARTBEATs of one system's autopilot said last."""
+
+    sysid: int
+    compid: int
+    autopilot: int
+    type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    last_heard: float            # time.monotonic() of the last HEARTBEAT
+    link_ok: bool = True
+    heartbeats: int = 0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def is_px4(self) -> bool:
+        return self.autopilot == M.MAV_AUTOPILOT_PX4
+
+    @property
+    def is_ardupilot(self) -> bool:
+        return self.autopilot == M.MAV_AUTOPILOT_ARDUPILOTMEGA
+
+
+@dataclass(frozen=True)
+class LinkEvent:
+    kind: str                    # "vehicle-found" | "link-lost" | "link-regained" | "transport-closed"
+    sysid: int
+    t: float                     # time.monotonic()
+    detail: str = ""
+
+
+def _types(types: str | Iterable[str] | None) -> frozenset[str] | None:
+    if types is None or types == "*":
+        return None
+    if isinstance(types, str):
+        return frozenset({types.upper()})
+    return frozenset(t.upper() for t in types)
+
+
+class Expectation:
+    """A registered interest in messages of some types (optionally from one system and matching a predicate).
+    Matching messages parsed after registration are queued; wait() takes them in arrival order."""
+
+    def __init__(self, link: Link, types, predicate=None, sysid: int | None = None, compid: int | None = None):
+        self.link = link
+        self.types = _types(types)
+        self.predicate = predicate
+        self.sysid = sysid
+        self.compid = compid
+        self.queue: queue.Queue = queue.Queue()
+        self.dropped = 0
+        self.active = True
+
+    def matches(self, msg) -> bool:
+        if self.types is not None and msg.get_type() not in self.types:
+            return False
+        if self.sysid is not None and msg.get_srcSystem() != self.sysid:
+            return False
+        if self.compid is not None and msg.get_srcComponent() != self.compid:
+            return False
+        return self.predicate is None or bool(self.predicate(msg))
+
+    def _put(self, msg) -> None:
+        if self.queue.qsize() >= EXPECT_QUEUE:
+            try:
+                self.queue.get_nowait()
+                self.dropped += 1
+            except queue.Empty:
+                pass
+        self.queue.put(msg)
+
+    def wait(self, timeout: float):
+        """The next matching message, or None after timeout seconds."""
+        try:
+            return self.queue.get(timeout=max(0.0, float(timeout)))
+        except queue.Empty:
+            return None
+
+    def wait_until(self, deadline: float):
+        """The next matching message before the time.monotonic() deadline, or None."""
+        return self.wait(deadline - time.monotonic())
+
+    def drain(self) -> list:
+        out = []
+        while True:
+            try:
+                out.append(self.queue.get_nowait())
+            except queue.Empty:
+                return out
+
+    def close(self) -> None:
+        if self.active:
+            self.active = False
+            self.link._remove(self)
+
+    def __enter__(self) -> Expectation:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class _Callback:
+    def __init__(self, types, callback, sysid=None):
+        self.types = _types(types)
+        self.callback = callback
+        self.sysid = sysid
+
+    def matches(self, msg) -> bool:
+        return (self.types is None or msg.get_type() in self.types) and (
+            self.sysid is None or msg.get_srcSystem() == self.sysid)
+
+
+@dataclass
+class StatusText:
+    sysid: int
+    compid: int
+    severity: int
+    text: str
+    t: float
+
+
+class TextCollector:
+    """STATUSTEXTs (MAVLink 2 chunks reassembled) from one system, from registration on; see Link.texts()."""
+
+    def __init__(self, link: Link, sysid: int | None):
+        self.link, self.sysid = link, sysid
+        self.items: list[StatusText] = []
+        self._lock = threading.Lock()
+        self._event = threading.Event()
+
+    def _add(self, st: StatusText) -> None:
+        if self.sysid is None or st.sysid == self.sysid:
+            with self._lock:
+                self.items.append(st)
+            self._event.set()
+
+    def wait(self, timeout: float, contains: str | None = None) -> StatusText | None:
+        """The first collected text (containing `contains` if given), waiting up to timeout for it."""
+        end = time.monotonic() + max(0.0, timeout)
+        while True:
+            with self._lock:
+                for st in self.items:
+                    if contains is None or contains in st.text:
+                        return st
+                self._event.clear()
+            left = end - time.monotonic()
+            if left <= 0:
+                return None
+            self._event.wait(left)
+
+    def close(self) -> None:
+        self.link._remove_texts(self)
+
+    def __enter__(self) -> TextCollector:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+@dataclass
+class Counters:
+    rx_bytes: int = 0
+    rx_messages: int = 0
+    rx_bad: int = 0              # BAD_DATA from the parser (bad CRC, junk)
+    rx_filtered: int = 0         # dropped by a receive filter
+    tx_messages: int = 0
+    tx_bytes: int = 0
+    tx_failed: int = 0           # no peer yet (udpin) or a socket error
+    heartbeats_sent: int = 0
+    callback_errors: int = 0
+    expect_dropped: int = 0
+    by_type: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(self).items()}
+
+
+# --- the link -----------------------------------------------------------------------------------------------------
+class Link:
+    """One MAVLink 2 connection (see the module docstring). Use `connect(url)`."""
+
+    def __init__(self, url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
+                 heartbeat_hz: float = 1.0, mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
+                 on_event: Callable[[LinkEvent], None] | None = None):
+        if not 1 <= int(sysid) <= 255 or not 0 <= int(compid) <= 255:
+            raise ValueError(f"sysid must be 1..255 and compid 0..255 (got {sysid}, {compid})")
+        if not (heartbeat_hz >= 0 and timeout > 0):
+            raise ValueError("heartbeat_hz must be >= 0 and timeout > 0")
+        self.url = parse_url(url)
+        self.sysid, self.compid, self.mav_type = int(sysid), int(compid), int(mav_type)
+        self.heartbeat_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
+        self.timeout = float(timeout)
+        self.on_event = on_event
+        self.events: queue.Queue[LinkEvent] = queue.Queue(maxsize=1000)
+        self.counters = Counters()
+        self._vehicles: dict[int, VehicleInfo] = {}
+        self._latest: dict[tuple[int, str], object] = {}
+        if self.url.scheme in ("udpin", "udpout"):
+            self._t = _Udp(self.url, peer_timeout=self.timeout)
+        elif self.url.scheme == "tcp":
+            self._t = _Tcp(self.url)
+        else:
+            self._t = _Serial(self.url)
+        self._mav = M.MAVLink(None, self.sysid, self.compid)
+        self._parser = M.MAVLink(None)
+        self._parser.robust_parsing = True
+        self._send_lock = threading.Lock()
+        self._sub_lock = threading.Lock()
+        self._expectations: list[Expectation] = []
+        self._callbacks: list[_Callback] = []
+        self._filters: list[Callable] = []
+        self._collectors: list[TextCollector] = []
+        self._chunks: dict[tuple[int, int, int], list] = {}
+        self._vehicle_cond = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"gcs-link-{self.url.scheme}", daemon=True)
+        self._thread.start()
+
+    # --- properties ----------------------------------------------------------------------------------------
+    @property
+    def local_port(self) -> int:
+        """The local port (udpin with port 0: the one the OS chose)."""
+        return int(self._t.local[1])
+
+    @property
+    def vehicles(self) -> dict[int, VehicleInfo]:
+        """sysid -> VehicleInfo: a snapshot of the table (the VehicleInfo objects are the live ones, updated by
+        the reader thread)."""
+        with self._vehicle_cond:
+            return dict(self._vehicles)
+
+    @property
+    def closed(self) -> bool:
+        return self._stop.is_set()
+
+    # --- sending --------------------------------------------------------------------------------------------
+    def send(self, msg) -> bool:
+        """Pack msg with our ids and the next sequence number and send it; False if it could not go out
+        (udpin before a peer was heard, or a transport error; counted in tx_failed)."""
+        with self._send_lock:
+            buf = msg.pack(self._mav)
+            self._mav.seq = (self._mav.seq + 1) % 256
+            ok = self._t.write(buf, int(getattr(msg, "target_system", 0) or 0))
+            if ok:
+                self.counters.tx_messages += 1
+                self.counters.tx_bytes += len(buf)
+            else:
+                self.counters.tx_failed += 1
+        return ok
+
+    def send_heartbeat(self) -> bool:
+        ok = self.send(M.MAVLink_heartbeat_message(self.mav_type, M.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                   M.MAV_STATE_ACTIVE, 3))
+        if ok:
+            self.counters.heartbeats_sent += 1      # only the reader thread sends HEARTBEATs
+        return ok
+
+    # --- subscriptions ----------------------------------------------------------------------------------------
+    def expect(self, types, predicate: Callable | None = None, *, sysid: int | None = None,
+               compid: int | None = None) -> Expectation:
+        """Register now for matching messages (types: a name, names, or None / "*" for all); use as a context
+        manager around the request so the reply cannot be missed, then call wait()."""
+        exp = Expectation(self, types, predicate, sysid, compid)
+        with self._sub_lock:
+            self._expectations.append(exp)
+        return exp
+
+    def wait(self, types, predicate: Callable | None = None, timeout: float = 1.0, *, sysid: int | None = None):
+        """The first matching message parsed after this call, or None after timeout."""
+        with self.expect(types, predicate, sysid=sysid) as exp:
+            return exp.wait(timeout)
+
+    def subscribe(self, types, callback: Callable, *, sysid: int | None = None) -> Callable[[], None]:
+        """Call callback(msg) on the reader thread for each matching message; returns the unsubscribe function."""
+        cb = _Callback(types, callback, sysid)
+        with self._sub_lock:
+            self._callbacks.append(cb)
+
+        def unsubscribe() -> None:
+            with self._sub_lock:
+                if cb in self._callbacks:
+                    self._callbacks.remove(cb)
+        return unsubscribe
+
+    def add_rx_filter(self, fn: Callable) -> Callable[[], None]:
+        """fn(msg) -> bool on the reader thread before anything else; False drops the message (counted in
+        rx_filtered). For tests that simulate loss, and for a service that must ignore a source."""
+        with self._sub_lock:
+            self._filters.append(fn)
+
+        def remove() -> None:
+            with self._sub_lock:
+                if fn in self._filters:
+                    self._filters.remove(fn)
+        return remove
+
+    def texts(self, sysid: int | None = None) -> TextCollector:
+        """Collect STATUSTEXTs (chunks reassembled) from now on; a context manager."""
+        col = TextCollector(self, sysid)
+        with self._sub_lock:
+            self._collectors.append(col)
+        return col
+
+    def _remove(self, exp: Expectation) -> None:
+        with self._sub_lock:
+            if exp in self._expectations:
+                self._expectations.remove(exp)
+
+    def _remove_texts(self, col: TextCollector) -> None:
+        with self._sub_lock:
+            if col in self._collectors:
+                self._collectors.remove(col)
+
+    def latest(self, sysid: int, msg_type: str):
+        """The last message of that type from that system (any component), or None."""
+        return self._latest.get((int(sysid), msg_type.upper()))
+
+    # --- vehicles -----------------------------------------------------------------------------------------------
+    def wait_vehicle(self, sysid: int | None = None, timeout: float = 5.0) -> VehicleInfo | None:
+        """A vehicle (that system, or any) whose HEARTBEAT has been heard and whose link is up, or None."""
+        end = time.monotonic() + timeout
+        with self._vehicle_cond:
+            while True:
+                for sid, info in self._vehicles.items():
+                    if (sysid is None or sid == sysid) and info.link_ok:
+                        return info
+                left = end - time.monotonic()
+                if left <= 0 or self.closed:
+                    return None
+                self._vehicle_cond.wait(left)
+
+    def _event(self, kind: str, sysid: int, detail: str = "") -> None:
+        ev = LinkEvent(kind, sysid, time.monotonic(), detail)
+        try:
+            self.events.put_nowait(ev)
+        except queue.Full:
+            try:
+                self.events.get_nowait()
+            except queue.Empty:
+                pass
+            self.events.put_nowait(ev)
+        if self.on_event is not None:
+            try:
+                self.on_event(ev)
+            except Exception:
+                self.counters.callback_errors += 1
+
+    def _heartbeat_in(self, msg, now: float) -> None:
+        sid = msg.get_srcSystem()
+        if sid == self.sysid or msg.autopilot == M.MAV_AUTOPILOT_INVALID:
+            return                      # ourselves, or a ground station / companion: not a vehicle
+        with self._vehicle_cond:
+            info = self._vehicles.get(sid)
+            kind = None
+            if info is None:
+                info = VehicleInfo(sid, msg.get_srcComponent(), msg.autopilot, msg.type, msg.base_mode,
+                                   msg.custom_mode, msg.system_status, now)
+                self._vehicles[sid] = info
+                kind = "vehicle-found"
+            else:
+                if not info.link_ok:
+                    kind = "link-regained"
+                info.compid, info.autopilot, info.type = msg.get_srcComponent(), msg.autopilot, msg.type
+                info.base_mode, info.custom_mode, info.system_status = msg.base_mode, msg.custom_mode, \
+                    msg.system_status
+                info.last_heard = now
+                info.link_ok = True
+            info.heartbeats += 1
+            self._vehicle_cond.notify_all()
+        if kind:
+            self._event(kind, sid)
+
+    def _check_health(self, now: float) -> None:
+        lost = []
+        with self._vehicle_cond:
+            for sid, info in self._vehicles.items():
+                if info.link_ok and now - info.last_heard > self.timeout:
+                    info.link_ok = False
+                    lost.append((sid, now - info.last_heard))
+        for sid, age in lost:
+            self._event("link-lost", sid, f"no HEARTBEAT for {age:.1f} s")
+
+    # --- the reader thread -------------------------------------------------------------------------------------
+    def _run(self) -> None:
+        now = time.monotonic()
+        next_hb = now if self.heartbeat_period else float("inf")
+        next_health = now + HEALTH_PERIOD
+        fd = self._t.fileno()
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                self.send_heartbeat()
+                next_hb += self.heartbeat_period
+                if next_hb < now:                 # stalled: re-synchronise instead of bursting
+                    next_hb = now + self.heartbeat_period
+            if now >= next_health:
+                self._check_health(now)
+                next_health += HEALTH_PERIOD
+                if next_health < now:
+                    next_health = now + HEALTH_PERIOD
+            wait = max(0.0, min(next_hb, next_health) - time.monotonic())
+            try:
+                ready, _, _ = select.select([fd], [], [], min(wait, 0.5))
+            except (OSError, ValueError):
+                break
+            if not ready:
+                continue
+            for data, addr in self._t.read():
+                self._feed(data, addr)
+            if getattr(self._t, "closed", False):
+                self._event("transport-closed", 0, "the peer closed the connection")
+                break
+
+    def _feed(self, data: bytes, addr=None) -> None:
+        self.counters.rx_bytes += len(data)
+        try:
+            msgs = self._parser.parse_buffer(data) or []
+        except Exception:
+            self.counters.rx_bad += 1
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.counters.rx_bad += 1
+                continue
+            if addr is not None:
+                self._t.note(msg.get_srcSystem(), addr)
+            self._dispatch(msg)
+
+    def _dispatch(self, msg) -> None:
+        now = time.monotonic()
+        kind = msg.get_type()
+        with self._sub_lock:
+            filters = list(self._filters)
+        for fn in filters:
+            try:
+                if not fn(msg):
+                    self.counters.rx_filtered += 1
+                    return
+            except Exception:
+                self.counters.callback_errors += 1
+        self.counters.rx_messages += 1
+        self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+        self._latest[(msg.get_srcSystem(), kind)] = msg
+        if kind == "HEARTBEAT":
+            self._heartbeat_in(msg, now)
+        elif kind == "STATUSTEXT":
+            self._statustext(msg, now)
+        with self._sub_lock:
+            exps = [e for e in self._expectations if e.active]
+            cbs = list(self._callbacks)
+        for e in exps:
+            try:
+                if e.matches(msg):
+                    before = e.dropped
+                    e._put(msg)
+                    self.counters.expect_dropped += e.dropped - before
+            except Exception:
+                self.counters.callback_errors += 1
+        for cb in cbs:
+            try:
+                if cb.matches(msg):
+                    cb.callback(msg)
+            except Exception:
+                self.counters.callback_errors += 1
+
+    def _statustext(self, msg, now: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        text = text.split("\x00", 1)[0]
+        sid, cid = msg.get_srcSystem(), msg.get_srcComponent()
+        tid = int(getattr(msg, "id", 0) or 0)
+        if tid:
+            key = (sid, cid, tid)
+            parts = self._chunks.setdefault(key, [])
+            parts.append(text)
+            if len(text) >= 50 and len(parts) < 20:
+                return                              # more chunks follow
+            del self._chunks[key]
+            text = "".join(parts)
+            if len(self._chunks) > 100:
+                self._chunks.clear()
+        st = StatusText(sid, cid, int(msg.severity), text, now)
+        with self._sub_lock:
+            cols = list(self._collectors)
+        for c in cols:
+            c._add(st)
+
+    # --- closing -----------------------------------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the reader thread and close the transport (idempotent)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=2.0)
+        self._t.close()
+        with self._vehicle_cond:
+            self._vehicle_cond.notify_all()
+
+    def __enter__(self) -> Link:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        u = self.url
+        return f"Link({u.scheme}://{u.host}:{u.port}, vehicles={sorted(self.vehicles)})"
+
+
+def connect(url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, heartbeat_hz: float = 1.0,
+            mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
+            on_event: Callable[[LinkEvent], None] | None = None) -> Link:
+    """Open a MAVLink 2 link (see URL_FORMS); `timeout` is the HEARTBEAT silence that makes a vehicle lost."""
+    return Link(url, sysid=sysid, compid=compid, heartbeat_hz=heartbeat_hz, mav_type=mav_type, timeout=timeout,
+                on_event=on_event)
+
+
+def command_name(cmd: int) -> str:
+    e = M.enums["MAV_CMD"].get(int(cmd))
+    return e.name if e is not None else f"MAV_CMD {cmd}"
+
+
+def result_name(enum: str, value: int) -> str:
+    e = M.enums[enum].get(int(value))
+    return e.name if e is not None else f"{enum} {value}"
