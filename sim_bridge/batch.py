@@ -36,7 +36,6 @@ import numba
 import numpy as np
 
 from offboard.controllers.base import Controller
-from offboard.model.dynamics import accel_into
 from offboard.model.mixer import Mixer, allocate
 from offboard.model.vehicle import Vehicle
 from offboard.references.base import Reference
@@ -51,6 +50,7 @@ from sim_bridge.perturbations import (
     SensorNoise,
     Wind,
 )
+from sim_bridge.plant import rk4_parallel, rk4_rows, stage_tables
 from sim_bridge.simulate import CHANNELS, DIVERGENCE_DISTANCE, DIVERGENCE_TILT, _initial_state
 
 PARALLEL_THRESHOLD = 256  # vehicles; TruthPlant.PARALLEL_THRESHOLD
@@ -85,80 +85,6 @@ def _rotor_step(u_req, m_inv_t, m_t, w2_min, w2_max, eff, active, u_applied, ome
         for k in range(4):
             u_applied[i, k] = (w2[0] * eff[i, 0] * m_t[i, 0, k] + w2[1] * eff[i, 1] * m_t[i, 1, k]
                                + w2[2] * eff[i, 2] * m_t[i, 2, k] + w2[3] * eff[i, 3] * m_t[i, 3, k])
-
-
-@numba.njit(cache=True, nogil=True)
-def _rk4_rows(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, lo, hi):
-    """sim_bridge.plant._rk4_kernel for the vehicles lo..hi-1, with the period's input sine and
-    acceleration cosine evaluated once for all vehicles (SN, CS: (nsub, 4) values at the RK4 stage
-    times) instead of once per vehicle. Same operations in the same order: the same numbers."""
-    k1 = np.empty(12)
-    k2 = np.empty(12)
-    k3 = np.empty(12)
-    k4 = np.empty(12)
-    tmp = np.empty(12)
-    f = np.empty(6)
-    g = np.empty(6)
-    u = np.empty(4)
-    for v in range(lo, hi):
-        s = S[v]
-        p = P[v]
-        wx, wy, wz = WIND[v, 0], WIND[v, 1], WIND[v, 2]
-        wr = WR[v]
-        for sub in range(nsub):
-            for stage in range(4):
-                if stage == 0:
-                    for i in range(12):
-                        tmp[i] = s[i]
-                    out = k1
-                elif stage == 1:
-                    for i in range(12):
-                        tmp[i] = s[i] + 0.5 * h * k1[i]
-                    out = k2
-                elif stage == 2:
-                    for i in range(12):
-                        tmp[i] = s[i] + 0.5 * h * k2[i]
-                    out = k3
-                else:
-                    for i in range(12):
-                        tmp[i] = s[i] + h * k3[i]
-                    out = k4
-                sn = SN[sub, stage]
-                for j in range(4):
-                    u[j] = U[v, j] + U_SINE[v, j] * sn
-                accel_into(tmp, u, wr, p, wx, wy, wz, f, g, out)
-                cs = CS[sub, stage]
-                for j in range(6):
-                    out[6 + j] += ACC_COS[v, j] * cs + ACC_CONST[v, j]
-            for i in range(12):
-                s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-
-
-@numba.njit(cache=True, parallel=True)
-def _rk4_parallel(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, chunks):
-    """_rk4_rows with the vehicles spread over `chunks` threads."""
-    n = S.shape[0]
-    size = (n + chunks - 1) // chunks
-    for c in numba.prange(chunks):
-        lo = c * size
-        hi = min(n, lo + size)
-        if lo < hi:
-            _rk4_rows(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, lo, hi)
-
-
-@numba.njit(cache=True)
-def _stage_tables(sine_w, sine_phase, cos_w, t0, h, nsub):
-    """sin(sine_w t + phase) and cos(cos_w t) at the RK4 stage times of one period, computed as the
-    plant kernel does (t advanced by h per substep)."""
-    sn, cs = np.empty((nsub, 4)), np.empty((nsub, 4))
-    t = t0
-    for k in range(nsub):
-        for st in range(4):
-            ts = t if st == 0 else (t + h if st == 3 else t + 0.5 * h)
-            sn[k, st] = math.sin(sine_w * ts + sine_phase)
-            cs[k, st] = math.cos(cos_w * ts)
-        t += h
-    return sn, cs
 
 
 @numba.njit(cache=True)
@@ -522,7 +448,7 @@ def simulate_batch(controller: Controller | str | Callable[[], Controller], refe
     sample, step = reference.sample, ctrl.step
     t_plant = 0.0
     # without a time-varying input sine or acceleration cosine the stage values are constants
-    const_tables = (_stage_tables(float(sine_w), float(sine_phase), float(cos_w), 0.0, h, nsub)
+    const_tables = (stage_tables(float(sine_w), float(sine_phase), float(cos_w), 0.0, h, nsub)
                     if sine_w == 0 and cos_w == 0 else None)
     for k in range(steps):
         t = k * dt
@@ -566,13 +492,13 @@ def simulate_batch(controller: Controller | str | Callable[[], Controller], refe
         # the plant: rotor limits of each truth, then RK4 over the period (TruthPlant.step)
         _rotor_step(np.ascontiguousarray(cmd.u, float), m_inv_t, m_t, w2_min, w2_max, eff, active, u_applied,
                     omega_r, sat_count)
-        sn, cs = const_tables if const_tables is not None else _stage_tables(sine_w, sine_phase, cos_w,
+        sn, cs = const_tables if const_tables is not None else stage_tables(sine_w, sine_phase, cos_w,
                                                                              t_plant, h, nsub)
         if threads > 1:
-            _rk4_parallel(S, u_applied, omega_r, params, wind_now, u_sine, sn, acc_cos, cs, acc_const, h, nsub,
+            rk4_parallel(S, u_applied, omega_r, params, wind_now, u_sine, sn, acc_cos, cs, acc_const, h, nsub,
                           threads)
         else:
-            _rk4_rows(S, u_applied, omega_r, params, wind_now, u_sine, sn, acc_cos, cs, acc_const, h, nsub, 0, n)
+            rk4_rows(S, u_applied, omega_r, params, wind_now, u_sine, sn, acc_cos, cs, acc_const, h, nsub, 0, n)
         t_plant += nsub * h
         if parked:  # a parked vehicle stays at its safe hover, whatever its row of the controller asks
             S[parked_idx[0]] = park

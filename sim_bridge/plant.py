@@ -25,16 +25,15 @@ TWO_PI = 2.0 * math.pi
 OMEGA_R_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0])  # w_r = -w1 + w2 - w3 + w4 (3.2)
 
 
-@numba.njit(cache=True, parallel=False)
-def _rk4_kernel(S, U, WR, P, WIND, U_SINE, sine_w, sine_phase, ACC_COS, cos_w, ACC_CONST, t0, h, nsub):
-    """Advance states S (N, 12) by nsub RK4 steps of h under held inputs.
+@numba.njit(cache=True, nogil=True)
+def rk4_rows(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, lo, hi):
+    """Advance states S (N, 12) of the vehicles lo..hi-1 by nsub RK4 steps of h under held inputs.
 
     U (N, 4) applied inputs; WR (N,) rotor speed w_r; P (N, 12) model vectors; WIND (N, 3) m/s;
-    U_SINE (N, 4) amplitudes of a sin(sine_w t + sine_phase) added to u1..u4 (thesis Ch. 3/4/AII);
-    ACC_COS (N, 6) amplitudes of a cos(cos_w t) added to the six accelerations (thesis 6.47);
-    ACC_CONST (N, 6) accelerations held over the period (gust forces and other slow disturbances).
-    """
-    n = S.shape[0]
+    U_SINE (N, 4) amplitudes of a sin(.) added to u1..u4 (thesis Ch. 3/4/AII) and ACC_COS (N, 6) amplitudes
+    of a cos(.) added to the six accelerations (thesis 6.47), with SN, CS the sine and cosine at each RK4
+    stage time of the period (stage_tables: evaluated once for all vehicles); ACC_CONST (N, 6) accelerations
+    held over the period (gust forces and other slow disturbances)."""
     k1 = np.empty(12)
     k2 = np.empty(12)
     k3 = np.empty(12)
@@ -43,63 +42,71 @@ def _rk4_kernel(S, U, WR, P, WIND, U_SINE, sine_w, sine_phase, ACC_COS, cos_w, A
     f = np.empty(6)
     g = np.empty(6)
     u = np.empty(4)
-    for v in range(n):
+    for v in range(lo, hi):
         s = S[v]
         p = P[v]
         wx, wy, wz = WIND[v, 0], WIND[v, 1], WIND[v, 2]
         wr = WR[v]
-        t = t0
-        for _ in range(nsub):
+        for sub in range(nsub):
             for stage in range(4):
                 if stage == 0:
-                    ts = t
                     for i in range(12):
                         tmp[i] = s[i]
-                elif stage == 1:
-                    ts = t + 0.5 * h
-                    for i in range(12):
-                        tmp[i] = s[i] + 0.5 * h * k1[i]
-                elif stage == 2:
-                    ts = t + 0.5 * h
-                    for i in range(12):
-                        tmp[i] = s[i] + 0.5 * h * k2[i]
-                else:
-                    ts = t + h
-                    for i in range(12):
-                        tmp[i] = s[i] + h * k3[i]
-                sn = math.sin(sine_w * ts + sine_phase)
-                for j in range(4):
-                    u[j] = U[v, j] + U_SINE[v, j] * sn
-                if stage == 0:
                     out = k1
                 elif stage == 1:
+                    for i in range(12):
+                        tmp[i] = s[i] + 0.5 * h * k1[i]
                     out = k2
                 elif stage == 2:
+                    for i in range(12):
+                        tmp[i] = s[i] + 0.5 * h * k2[i]
                     out = k3
                 else:
+                    for i in range(12):
+                        tmp[i] = s[i] + h * k3[i]
                     out = k4
+                sn = SN[sub, stage]
+                for j in range(4):
+                    u[j] = U[v, j] + U_SINE[v, j] * sn
                 accel_into(tmp, u, wr, p, wx, wy, wz, f, g, out)
-                cs = math.cos(cos_w * ts)
+                cs = CS[sub, stage]
                 for j in range(6):
                     out[6 + j] += ACC_COS[v, j] * cs + ACC_CONST[v, j]
             for i in range(12):
                 s[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            t += h
 
 
 @numba.njit(cache=True, parallel=True)
-def _rk4_kernel_parallel(S, U, WR, P, WIND, U_SINE, sine_w, sine_phase, ACC_COS, cos_w, ACC_CONST, t0, h,
-                         nsub):
-    """The same integration with vehicles spread over the cores (large batches)."""
+def rk4_parallel(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, chunks):
+    """rk4_rows with the vehicles spread over `chunks` threads (large batches)."""
     n = S.shape[0]
-    chunks = numba.get_num_threads()
     size = (n + chunks - 1) // chunks
     for c in numba.prange(chunks):
         lo = c * size
         hi = min(n, lo + size)
         if lo < hi:
-            _rk4_kernel(S[lo:hi], U[lo:hi], WR[lo:hi], P[lo:hi], WIND[lo:hi], U_SINE[lo:hi], sine_w,
-                        sine_phase, ACC_COS[lo:hi], cos_w, ACC_CONST[lo:hi], t0, h, nsub)
+            rk4_rows(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, lo, hi)
+
+
+@numba.njit(cache=True)
+def stage_tables(sine_w, sine_phase, cos_w, t0, h, nsub):
+    """sin(sine_w t + phase) and cos(cos_w t) at the RK4 stage times of one period, computed as the
+    plant kernel does (t advanced by h per substep)."""
+    sn, cs = np.empty((nsub, 4)), np.empty((nsub, 4))
+    t = t0
+    for k in range(nsub):
+        for st in range(4):
+            ts = t if st == 0 else (t + h if st == 3 else t + 0.5 * h)
+            sn[k, st] = math.sin(sine_w * ts + sine_phase)
+            cs[k, st] = math.cos(cos_w * ts)
+        t += h
+    return sn, cs
+
+
+def _rk4_kernel(S, U, WR, P, WIND, U_SINE, sine_w, sine_phase, ACC_COS, cos_w, ACC_CONST, t0, h, nsub):
+    """One period for all vehicles of S: the stage tables from the sine/cosine parameters, then rk4_rows."""
+    sn, cs = stage_tables(float(sine_w), float(sine_phase), float(cos_w), float(t0), h, nsub)
+    rk4_rows(S, U, WR, P, WIND, U_SINE, sn, ACC_COS, cs, ACC_CONST, h, nsub, 0, S.shape[0])
 
 
 @dataclass
@@ -203,10 +210,13 @@ class TruthPlant:
         self.omega = rs.omega
         self.omega_r = rs.omega @ OMEGA_R_SIGNS
         inp = inputs or PlantInputs.none(self.n)
-        kernel = _rk4_kernel_parallel if self.n >= self.PARALLEL_THRESHOLD else _rk4_kernel
-        kernel(self.state, np.ascontiguousarray(rs.u_applied), np.ascontiguousarray(self.omega_r), self.params,
-               inp.wind, inp.u_sine, inp.sine_w, inp.sine_phase, inp.acc_cos, inp.cos_w, inp.acc_const,
-               self.t, h, nsub)
+        sn, cs = stage_tables(float(inp.sine_w), float(inp.sine_phase), float(inp.cos_w), float(self.t), h, nsub)
+        args = (self.state, np.ascontiguousarray(rs.u_applied), np.ascontiguousarray(self.omega_r), self.params,
+                inp.wind, inp.u_sine, sn, inp.acc_cos, cs, inp.acc_const, h, nsub)
+        if self.n >= self.PARALLEL_THRESHOLD:
+            rk4_parallel(*args, numba.get_num_threads())
+        else:
+            rk4_rows(*args, 0, self.n)
         self.t += nsub * h
         return rs
 

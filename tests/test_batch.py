@@ -17,7 +17,7 @@ from offboard.controllers.registry import make_controller
 from offboard.model.vehicle import rolling_spider
 from offboard.references.circle import Circle
 from offboard.types import State
-from sim_bridge.batch import _rk4_rows, _stage_tables, simulate_batch
+from sim_bridge.batch import simulate_batch
 from sim_bridge.perturbations import (
     Gusts,
     MeasurementDelay,
@@ -26,7 +26,7 @@ from sim_bridge.perturbations import (
     Wind,
     thesis_sine,
 )
-from sim_bridge.plant import TruthPlant, _rk4_kernel
+from sim_bridge.plant import TruthPlant, rk4_parallel, rk4_rows, stage_tables
 from sim_bridge.simulate import simulate
 
 STACK = "hpc-erlsm"
@@ -100,7 +100,8 @@ def test_divergence_is_reported_when_it_happens():
     assert len(log.t) == 6
 
 
-def test_batch_rk4_kernel_equals_the_plant_kernel():
+def test_threaded_rk4_equals_the_serial_rows():
+    """The plant's one RK4 (TruthPlant and simulate_batch both call it): threads change nothing."""
     v = rolling_spider()
     rng = np.random.default_rng(1)
     n = 7
@@ -113,10 +114,11 @@ def test_batch_rk4_kernel_equals_the_plant_kernel():
     WR, W = np.full(n, 100.0), rng.normal(size=(n, 3))
     US, AC, A0 = np.full((n, 4), 0.01), np.full((n, 6), 0.3), np.zeros((n, 6))
     a, b = S0.copy(), S0.copy()
-    _rk4_kernel(a, U, WR, P, W, US, 6.28, 0.1, AC, 31.4, A0, 0.3, 0.001, 5)
-    sn, cs = _stage_tables(6.28, 0.1, 31.4, 0.3, 0.001, 5)
-    _rk4_rows(b, U, WR, P, W, US, sn, AC, cs, A0, 0.001, 5, 0, n)
+    sn, cs = stage_tables(6.28, 0.1, 31.4, 0.3, 0.001, 5)
+    rk4_parallel(a, U, WR, P, W, US, sn, AC, cs, A0, 0.001, 5, 3)
+    rk4_rows(b, U, WR, P, W, US, sn, AC, cs, A0, 0.001, 5, 0, n)
     assert np.array_equal(a, b)
+    assert not np.array_equal(a, S0)
 
 
 # --- batch against single flights --------------------------------------------------------------------
