@@ -103,12 +103,6 @@ def stage_tables(sine_w, sine_phase, cos_w, t0, h, nsub):
     return sn, cs
 
 
-def _rk4_kernel(S, U, WR, P, WIND, U_SINE, sine_w, sine_phase, ACC_COS, cos_w, ACC_CONST, t0, h, nsub):
-    """One period for all vehicles of S: the stage tables from the sine/cosine parameters, then rk4_rows."""
-    sn, cs = stage_tables(float(sine_w), float(sine_phase), float(cos_w), float(t0), h, nsub)
-    rk4_rows(S, U, WR, P, WIND, U_SINE, sn, ACC_COS, cs, ACC_CONST, h, nsub, 0, S.shape[0])
-
-
 @dataclass
 class PlantInputs:
     """Exogenous inputs held over one control period (built by sim_bridge.perturbations)."""
