@@ -1,0 +1,168 @@
+"""The thesis state X = [phi, theta, psi, x, y, z], Xdot from the autopilot's telemetry (pymavlink messages).
+
+    sa = StateAssembler(system=1)
+    sa.update(msg, t_received)              # ATTITUDE, LOCAL_POSITION_NED or ODOMETRY; others are ignored
+    st = sa.state(now)                      # State(t, X, Xdot) or None until both sources have arrived
+    sa.age(now) -> {"attitude": s, "position": s};  sa.stale(now, max_age) -> True: fall back to hold
+    sa.used_arrival                         # arrival time of the newest message in the last state(): latency
+
+Two sources, each with its own receive time (the caller's clock, e.g. time.monotonic()) and the vehicle's
+timestamp:
+- attitude: ATTITUDE (roll, pitch, yaw; body rates p, q, r in FRD) or ODOMETRY's quaternion and rates. The
+  Euler rates of Xdot come from the body rates through (3.30): offboard.model.rotation.body_to_euler_rates.
+- position: LOCAL_POSITION_NED (x, y, z, vx, vy, vz, NED) or ODOMETRY's pose and velocity (a velocity in
+  MAV_FRAME_BODY_FRD, as PX4 sends it, is rotated to NED with R of (2.2)).
+The yaw is unwrapped (continuous across +-pi) so that differences of psi (the compensators' delayed
+estimates) never see a 2 pi jump. A message with a non-finite field is dropped (counted in .rejected);
+one whose vehicle timestamp is older than the last one of the same message kind and source by less than
+REORDER_WINDOW s is an out-of-order datagram and is dropped (counted in .out_of_order); a larger step back
+is a vehicle reboot and is accepted. The yaw is unwrapped for continuity only: the stack kernel wraps the
+yaw error itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from offboard.model.rotation import body_to_euler_rates, rotation_matrix
+from offboard.types import State
+
+REORDER_WINDOW = 1.0     # s of vehicle time: an older timestamp within this is a reordered datagram
+SOURCES = ("attitude", "position")
+_BODY_FRAMES = (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_BODY_NED, mavlink2.MAV_FRAME_BODY_OFFSET_NED)
+
+
+@dataclass
+class Sample:
+    """The newest accepted values of one source."""
+
+    values: np.ndarray           # attitude: [phi, theta, psi_raw, p, q, r]; position: [x, y, z, vx, vy, vz]
+    received: float              # caller's clock (s)
+    vehicle_time: float          # the vehicle's timestamp (s since its boot)
+    kind: str                    # the message it came from
+
+
+def euler_from_quaternion(q) -> np.ndarray:
+    """ZYX [phi, theta, psi] of a Hamilton w-first quaternion (MAVLink's), normalised first."""
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (n > 1e-9 and math.isfinite(n)):
+        return np.full(3, math.nan)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    theta = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
+    psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.array([phi, theta, psi])
+
+
+class StateAssembler:
+    """Builds State(t, X, Xdot) from the newest ATTITUDE / LOCAL_POSITION_NED / ODOMETRY; see the module doc."""
+
+    def __init__(self, system: int | None = None, *, use_odometry: bool = True, unwrap_yaw: bool = True):
+        self.system = system
+        self.use_odometry = use_odometry
+        self.unwrap_yaw = unwrap_yaw
+        self.sources: dict[str, Sample | None] = dict.fromkeys(SOURCES)
+        self.rejected = 0
+        self.out_of_order = 0
+        self.accepted = 0
+        self.used_arrival: float | None = None        # newest arrival among the messages of the last state()
+        self.used_oldest_arrival: float | None = None
+        self._yaw_prev: float | None = None
+        self._yaw_turns = 0
+        self._last_vt: dict[tuple[str, str], float] = {}
+
+    def reset(self) -> None:
+        self.__init__(self.system, use_odometry=self.use_odometry, unwrap_yaw=self.unwrap_yaw)
+
+    # --- input --------------------------------------------------------------------------------------------
+    def update(self, msg, t_received: float) -> bool:
+        """Take one pymavlink message received at t_received (caller's clock). True if it was used."""
+        kind = msg.get_type()
+        if kind not in ("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"):
+            return False
+        if self.system is not None and msg.get_srcSystem() != self.system:
+            return False
+        if kind == "ATTITUDE":
+            vals = np.array([msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed], float)
+            return self._take("attitude", vals, t_received, msg.time_boot_ms * 1e-3, kind)
+        if kind == "LOCAL_POSITION_NED":
+            vals = np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz], float)
+            return self._take("position", vals, t_received, msg.time_boot_ms * 1e-3, kind)
+        if not self.use_odometry:
+            return False
+        if msg.frame_id not in (mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_FRD):
+            self.rejected += 1
+            return False
+        ang = euler_from_quaternion(msg.q)
+        vt = msg.time_usec * 1e-6
+        att = np.array([ang[0], ang[1], ang[2], msg.rollspeed, msg.pitchspeed, msg.yawspeed], float)
+        vel = np.array([msg.vx, msg.vy, msg.vz], float)
+        if msg.child_frame_id in _BODY_FRAMES and np.all(np.isfinite(ang)):
+            vel = rotation_matrix(ang[0], ang[1], ang[2]) @ vel
+        pos = np.array([msg.x, msg.y, msg.z, vel[0], vel[1], vel[2]], float)
+        a = self._take("attitude", att, t_received, vt, kind)
+        p = self._take("position", pos, t_received, vt, kind)
+        return a or p
+
+    def _take(self, source: str, vals: np.ndarray, t_received: float, vehicle_time: float, kind: str) -> bool:
+        if not np.all(np.isfinite(vals)):
+            self.rejected += 1
+            return False
+        key = (source, kind)                     # each message kind has its own vehicle clock
+        last = self._last_vt.get(key)
+        if last is not None and 0.0 < last - vehicle_time < REORDER_WINDOW:
+            self.out_of_order += 1
+            return False
+        self._last_vt[key] = vehicle_time
+        if source == "attitude" and self.unwrap_yaw:
+            raw = float(vals[2])
+            if self._yaw_prev is not None:
+                d = raw - self._yaw_prev
+                if d > math.pi:
+                    self._yaw_turns -= 1
+                elif d < -math.pi:
+                    self._yaw_turns += 1
+            self._yaw_prev = raw
+            vals[2] = raw + 2.0 * math.pi * self._yaw_turns
+        self.sources[source] = Sample(vals, float(t_received), float(vehicle_time), kind)
+        self.accepted += 1
+        return True
+
+    # --- output -------------------------------------------------------------------------------------------
+    def age(self, now: float) -> dict[str, float]:
+        """Seconds since each source's newest message arrived (inf if none yet)."""
+        return {k: (math.inf if s is None else max(0.0, now - s.received)) for k, s in self.sources.items()}
+
+    def stale(self, now: float, max_age: float) -> bool:
+        """True if a source is missing or older than max_age s: the loop should fall back to hold."""
+        return any(a > max_age for a in self.age(now).values())
+
+    def ready(self) -> bool:
+        return all(s is not None for s in self.sources.values())
+
+    def state(self, now: float, t: float | None = None) -> State | None:
+        """State(t, X, Xdot) from the newest samples (t defaults to now); None until both sources arrived.
+
+        X = [phi, theta, psi, x, y, z]; Xdot = [body_to_euler_rates(angles, [p, q, r]) (3.30), vx, vy, vz]."""
+        att, pos = self.sources["attitude"], self.sources["position"]
+        if att is None or pos is None:
+            return None
+        a = att.values
+        X = np.empty(6)
+        Xdot = np.empty(6)
+        X[0:3] = a[0:3]
+        X[3:6] = pos.values[0:3]
+        Xdot[0:3] = body_to_euler_rates(a[0:3], a[3:6])
+        Xdot[3:6] = pos.values[3:6]
+        self.used_arrival = max(att.received, pos.received)
+        self.used_oldest_arrival = min(att.received, pos.received)
+        return State(float(now if t is None else t), X, Xdot)
+
+    def latency(self, t_sent: float) -> float:
+        """Seconds from the arrival of the newest message used by the last state() to t_sent."""
+        return math.nan if self.used_arrival is None else t_sent - self.used_arrival

@@ -1,0 +1,164 @@
+"""offboard.loop.FixedRateLoop with real timing on this machine: rate, missed deadlines, no drift, stats, stop.
+
+Bounds: at 200 Hz for 3 s the achieved rate is asserted within 1 % of 200 Hz and the missed fraction (skipped
+deadlines / deadlines due) at most 1 % (6 of 600 periods). On the shared 2-core machine a step misses its next
+deadline only when the thread is not scheduled for a whole 5 ms period; that happens a few times a minute under
+load, not several times in 3 s, so 1 % is met with margin while still failing a loop that drifts, sleeps a
+period too long or busy-loops itself out of the CPU. The measured numbers are printed (pytest -s).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import pytest
+
+from offboard.loop import FixedRateLoop, LoopTick
+
+
+def test_200hz_for_3s_keeps_rate_and_deadlines():
+    seen: list[LoopTick] = []
+
+    def step(tick: LoopTick):
+        sum(range(200))                       # a little work
+        tick.mark("controller")
+        tick.mark("adapter")
+        seen.append(tick)
+
+    loop = FixedRateLoop(200.0, step)
+    t_start = time.monotonic()
+    s = loop.run(duration=3.0)
+    wall = time.monotonic() - t_start
+    print(f"\n200 Hz x 3 s: achieved {s['achieved_hz']:.2f} Hz, jitter p50 {s['jitter_ms']['p50']:.3f} "
+          f"p99 {s['jitter_ms']['p99']:.3f} max {s['jitter_ms']['max']:.3f} ms, missed {s['missed_deadlines']} "
+          f"(skipped {s['skipped_periods']}), compute p99 {s['compute_ms']['total']['p99']:.3f} ms")
+    assert s["achieved_hz"] == pytest.approx(200.0, rel=0.01)
+    assert s["missed_fraction"] <= 0.01
+    assert s["ticks"] + s["skipped_periods"] == 600
+    assert 2.99 <= wall <= 3.1
+    # absolute deadlines: deadline_k = t0 + k T exactly, and no step starts before its deadline
+    for t in seen:
+        assert t.deadline == loop.t0 + t.k * loop.period
+        assert t.start >= t.deadline
+    assert seen[-1].k == 599
+    assert s["jitter_ms"]["p50"] < 1.0
+
+
+def test_slow_step_counts_missed_deadlines_and_never_drifts():
+    seen: list[LoopTick] = []
+
+    def step(tick: LoopTick):
+        seen.append(tick)
+        if tick.k % 5 == 0:
+            time.sleep(0.025)                 # 2.5 periods of 10 ms: deadlines k+1 and k+2 pass
+
+    loop = FixedRateLoop(100.0, step)
+    s = loop.run(duration=1.0)
+    slow = [t for t in seen if t.k % 5 == 0]
+    print(f"\nslow step: {len(seen)} ticks, {s['missed_deadlines']} missed, {s['skipped_periods']} skipped")
+    assert s["missed_deadlines"] >= len(slow) - 1            # every slow step overran (the last may end the run)
+    assert s["skipped_periods"] >= 2 * (len(slow) - 1)
+    assert s["ticks"] + s["skipped_periods"] >= 99           # every deadline of the second was served or counted
+    assert s["missed_fraction"] == pytest.approx(s["skipped_periods"] / (s["ticks"] + s["skipped_periods"]))
+    for a, b in zip(seen, seen[1:], strict=False):
+        assert b.deadline == loop.t0 + b.k * loop.period       # deadlines stay on the grid: no drift
+        assert b.skipped_before == b.k - a.k - 1
+        if a.k % 5 == 0:
+            assert b.k - a.k in (3, 4, 5)                      # skipped to the next future deadline
+        assert b.start >= b.deadline
+    assert seen[-1].k >= 95                                     # the grid reaches the end of the second
+
+
+def test_stats_shape_and_stage_times():
+    def step(tick: LoopTick):
+        time.sleep(0.001)
+        tick.mark("controller")
+        tick.mark("adapter")
+        tick.value("latency", 0.002)
+
+    loop = FixedRateLoop(100.0, step, window=50)
+    s = loop.run(duration=0.6)
+    assert set(s) >= {"rate_hz", "achieved_hz", "ticks", "window", "jitter_ms", "max_jitter_ms",
+                      "missed_deadlines", "skipped_periods", "missed_fraction", "compute_ms", "values_ms"}
+    assert s["window"] == 50 and s["ticks"] == 60
+    assert set(s["compute_ms"]) == {"controller", "adapter", "total"}
+    for v in list(s["compute_ms"].values()) + [s["jitter_ms"]] + list(s["values_ms"].values()):
+        assert set(v) == {"p50", "p99", "max"} and all(math.isfinite(x) for x in v.values())
+    assert s["compute_ms"]["controller"]["p50"] >= 1.0                    # the 1 ms sleep lands in its stage
+    assert s["compute_ms"]["adapter"]["p50"] < s["compute_ms"]["controller"]["p50"]
+    assert s["compute_ms"]["total"]["p50"] >= s["compute_ms"]["controller"]["p50"]
+    assert s["values_ms"]["latency"]["p50"] == pytest.approx(2.0)
+    empty = FixedRateLoop(50.0, step).stats()
+    assert empty["ticks"] == 0 and math.isnan(empty["achieved_hz"]) and empty["missed_fraction"] == 0.0
+
+
+def test_start_stop_thread_stop_event_and_errors():
+    count = [0]
+
+    def step(tick):
+        count[0] += 1
+
+    t_start = time.monotonic()
+    loop = FixedRateLoop(200.0, step).start()
+    time.sleep(0.3)
+    t = time.monotonic()
+    loop.stop()
+    assert time.monotonic() - t < 0.1 and not loop.running
+    n = count[0]
+    assert abs(n - 200.0 * (t - t_start)) <= 5                 # 200 Hz for as long as it ran
+    time.sleep(0.05)
+    assert count[0] == n                                       # really stopped
+    # a slow rate still stops promptly (long sleeps are chunked)
+    slow = FixedRateLoop(0.5, step).start()
+    time.sleep(0.05)
+    t = time.monotonic()
+    slow.stop()
+    assert time.monotonic() - t < 0.2
+    # stop_event in the calling thread
+    ev = threading.Event()
+    threading.Timer(0.2, ev.set).start()
+    t = time.monotonic()
+    s = FixedRateLoop(100.0, step).run(stop_event=ev)
+    elapsed = time.monotonic() - t
+    assert 0.15 < elapsed < 0.6 and abs(s["ticks"] - 100.0 * elapsed) <= 3
+    assert FixedRateLoop(100.0, step).run(max_ticks=7)["ticks"] == 7
+
+    # a step that raises: run() propagates, a thread keeps it in .error
+    def bad(tick):
+        if tick.k == 3:
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        FixedRateLoop(100.0, bad).run(duration=1.0)
+    th = FixedRateLoop(100.0, bad).start()
+    time.sleep(0.1)
+    assert not th.running and isinstance(th.error, RuntimeError)
+    th.stop()
+
+
+def test_deadline_grid_phase_can_be_set():
+    seen: list[LoopTick] = []
+    t0 = time.monotonic() - 0.0123                    # a past event: the grid keeps its phase
+    s = FixedRateLoop(100.0, seen.append).run(duration=0.2, t0=t0)
+    assert seen[0].k == 2 and s["skipped_periods"] == 0  # 12.3 ms ago at 10 ms periods: k = 0, 1 are gone
+    for t in seen:
+        assert t.deadline == t0 + t.k * 0.01
+    with pytest.raises(ValueError):
+        FixedRateLoop(100.0, seen.append).run(duration=0.1, t0=math.nan)
+
+
+@pytest.mark.parametrize("rate", [0, -1, 1001, math.nan, math.inf, "fast", None])
+def test_rate_is_validated(rate):
+    with pytest.raises(ValueError):
+        FixedRateLoop(rate, lambda t: None)
+
+
+def test_rate_limits_and_arguments():
+    assert FixedRateLoop(1000, lambda t: None).period == pytest.approx(1e-3)
+    assert FixedRateLoop(1500, lambda t: None, max_rate=2000).rate == 1500
+    with pytest.raises(ValueError):
+        FixedRateLoop(100, lambda t: None, spin=0.02)
+    with pytest.raises(ValueError):
+        FixedRateLoop(100, lambda t: None).run(duration=-1)
