@@ -31,7 +31,6 @@ import json
 import math
 import os
 import platform
-import signal
 import socket
 import statistics
 import subprocess
@@ -44,6 +43,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from sim_bridge.process import SimProcess, iter_frames  # noqa: E402
+
 M = mavlink2
 TARGET_LOCKSTEP = 10.0
 GRAVITY = 9.80665
@@ -51,60 +52,9 @@ CLIENT_SYSID, CLIENT_COMPID = 255, 190
 
 
 # --- processes and sockets ---------------------------------------------------------------------------------------
-def quadstation_command() -> list[str]:
-    script = Path(sys.executable).with_name("quadstation")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "offboard.cli"]
-
-
-class Sim:
-    """`quadstation sim ARGS` with a bounded life (--duration), stats at exit, SIGTERM to stop."""
-
-    def __init__(self, args: list[str], workdir: Path, limit_s: float):
-        self.stats_path = workdir / f"stats-{time.monotonic_ns()}.json"
-        self.err_path = workdir / f"stderr-{time.monotonic_ns()}.txt"
-        self._err = open(self.err_path, "wb")
-        self.cmd = [*quadstation_command(), "sim", *args, "--quiet", "--duration", str(limit_s),
-                    "--stats", str(self.stats_path)]
-        self.proc = subprocess.Popen(self.cmd, stdout=subprocess.DEVNULL, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     cwd=ROOT)
-
-    def stop(self, timeout: float = 10.0) -> dict | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-        self._err.close()
-        try:
-            stats = json.loads(self.stats_path.read_text())
-            return stats[0] if isinstance(stats, list) and stats else stats
-        except (OSError, ValueError):
-            return None
-
-    def stderr(self) -> str:
-        try:
-            return self.err_path.read_text(errors="replace")[-2000:]
-        except OSError:
-            return ""
-
-
-def frames(data: bytes):
-    """(msgid, frame bytes) of each MAVLink 1/2 frame in a datagram."""
-    i = 0
-    while i < len(data):
-        stx = data[i]
-        if stx == 0xFD and i + 10 <= len(data):
-            n = 10 + data[i + 1] + 2 + (13 if data[i + 2] & 0x01 else 0)
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        elif stx == 0xFE and i + 6 <= len(data):
-            n = 6 + data[i + 1] + 2
-            msgid = data[i + 5]
-        else:
-            return
-        yield msgid, data[i:i + n]
-        i += n
+def first_vehicle(stats):
+    """The simulator's exit statistics of its first vehicle (it writes one entry per vehicle)."""
+    return stats[0] if isinstance(stats, list) and stats else stats
 
 
 class Client:
@@ -142,7 +92,7 @@ class Client:
                 return None, None
             now = time.monotonic()
             self.peer = addr
-            for msgid, frame in frames(data):
+            for msgid, frame in iter_frames(data):
                 if msgid in wanted:
                     try:
                         msgs = self.mav.parse_buffer(frame) or []
@@ -234,8 +184,8 @@ def lockstep_run(workdir: Path, steps: int, only_odometry: bool = False) -> dict
     """One lockstep flight of `steps` periods. only_odometry: switch every other default stream off first
     (MAV_CMD_SET_MESSAGE_INTERVAL -1), to see what the telemetry costs."""
     client = Client()
-    sim = Sim(["--lockstep", "--gcs-port", "off", "--api-port", str(client.port), "--api-local-port", "0"],
-              workdir, limit_s=120.0)
+    sim = SimProcess(["--quiet", "--lockstep", "--gcs-port", "off", "--api-port", str(client.port),
+                      "--api-local-port", "0"], workdir, limit_s=120.0)
     result: dict = {"steps": steps}
     try:
         if not client.wait_heartbeat(30.0):
@@ -315,7 +265,8 @@ def lockstep_run(workdir: Path, steps: int, only_odometry: bool = False) -> dict
             "final_position_error_m": math.sqrt(last.x ** 2 + last.y ** 2 + (last.z + 1.0) ** 2),
         })
     finally:
-        stats = sim.stop()
+        sim.stop()
+        stats = first_vehicle(sim.stats())
         client.close()
     if stats:
         result["sim_stats"] = {k: stats.get(k) for k in ("sim_time", "steps", "lockstep_ticks", "errors", "crashes",
@@ -385,8 +336,8 @@ def percentile(values, q):
 
 def telemetry_run(workdir: Path, duration: float, hz: float = 200.0) -> dict:
     client = Client()
-    sim = Sim(["--gcs-port", "off", "--api-port", str(client.port), "--api-local-port", "0"], workdir,
-              limit_s=duration + 60.0)
+    sim = SimProcess(["--quiet", "--gcs-port", "off", "--api-port", str(client.port), "--api-local-port", "0"],
+                     workdir, limit_s=duration + 60.0)
     out: dict = {"requested_hz": hz, "duration_s": duration}
     try:
         if not client.wait_heartbeat(30.0):
@@ -405,7 +356,8 @@ def telemetry_run(workdir: Path, duration: float, hz: float = 200.0) -> dict:
                 arrivals.append(t)
                 boot_ms.append(m.time_boot_ms)
     finally:
-        stats = sim.stop()
+        sim.stop()
+        stats = first_vehicle(sim.stats())
         client.close()
     gaps = [1e3 * (b - a) for a, b in zip(arrivals[:-1], arrivals[1:], strict=True)]
     vgaps = [float(b - a) for a, b in zip(boot_ms[:-1], boot_ms[1:], strict=True)]

@@ -40,6 +40,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from sim_bridge.process import SimProcess, free_udp_port, iter_frames  # noqa: E402
 from sim_bridge.settings import PARAM_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,86 +59,8 @@ def px4_mode(custom_mode: int) -> tuple[int, int]:
 
 
 # --- processes ---------------------------------------------------------------------------------------------------
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def venv_script(name: str) -> Path:
     return Path(sys.executable).with_name(name)
-
-
-def quadstation_command() -> list[str]:
-    script = venv_script("quadstation")
-    return [str(script)] if script.exists() else [sys.executable, "-m", "offboard.cli"]
-
-
-class SimProcess:
-    """`quadstation sim ARGS` in a subprocess, with its output in files and a bounded shutdown."""
-
-    def __init__(self, args: list[str], workdir: Path):
-        self.stdout_path = workdir / "sim.stdout"
-        self.stderr_path = workdir / "sim.stderr"
-        self.stats_path = workdir / "sim-stats.json"
-        self.cmd = [*quadstation_command(), "sim", *args, "--duration", str(SIM_WALL_LIMIT),
-                    "--stats", str(self.stats_path)]
-        self._out = open(self.stdout_path, "wb")
-        self._err = open(self.stderr_path, "wb")
-        self.proc = subprocess.Popen(self.cmd, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     cwd=ROOT)
-        self.returncode: int | None = None
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, timeout: float = 10.0) -> int:
-        if self.returncode is not None:
-            return self.returncode
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-        self.returncode = self.proc.returncode
-        self._out.close()
-        self._err.close()
-        return self.returncode
-
-    def stats(self):
-        try:
-            return json.loads(self.stats_path.read_text())
-        except (OSError, ValueError):
-            return None
-
-    def log(self, limit: int = 3000) -> str:
-        parts = [f"simulator command: {' '.join(self.cmd)}", f"running: {self.alive()} (exit {self.proc.poll()})"]
-        for name, path in (("stdout", self.stdout_path), ("stderr", self.stderr_path)):
-            try:
-                text = path.read_bytes().decode(errors="replace")
-            except OSError:
-                text = ""
-            parts.append(f"--- simulator {name} (last {limit} chars) ---\n{text[-limit:]}")
-        return "\n".join(parts)
-
-
-def iter_frames(data: bytes):
-    """(msgid, frame bytes) of each MAVLink 1/2 frame in a datagram."""
-    i = 0
-    while i < len(data):
-        stx = data[i]
-        if stx == 0xFD and i + 10 <= len(data):
-            n = 10 + data[i + 1] + 2 + (13 if data[i + 2] & 0x01 else 0)
-            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        elif stx == 0xFE and i + 6 <= len(data):
-            n = 6 + data[i + 1] + 2
-            msgid = data[i + 5]
-        else:
-            return
-        yield msgid, data[i:i + n]
-        i += n
 
 
 class HeartbeatListener:
@@ -298,7 +221,7 @@ def session(tmp_path_factory):
     listener = HeartbeatListener(free_udp_port())
     api_port = listener.sock.getsockname()[1]
     sim = SimProcess(["--gcs-port", str(gcs_port), "--api-port", str(api_port), "--gcs-local-port", "0",
-                      "--api-local-port", "0", "--param", f"COM_OF_LOSS_T={OF_LOSS_T}"], workdir)
+                      "--api-local-port", "0", "--param", f"COM_OF_LOSS_T={OF_LOSS_T}"], workdir, SIM_WALL_LIMIT)
     mavproxy = None
     try:
         if not listener.wait_first(30.0):

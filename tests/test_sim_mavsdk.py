@@ -22,9 +22,6 @@ import asyncio
 import contextlib
 import json
 import math
-import signal
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -41,6 +38,8 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noq
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
 
+from sim_bridge.process import SimProcess, free_udp_port  # noqa: E402
+
 ROOT = Path(__file__).resolve().parents[1]
 HOME = (47.397742, 8.545594, 488.0)          # the simulator's default home (PX4 SITL's)
 EARTH_RADIUS = 6371000.0                      # m, PX4's (the mission items' flat-earth conversion)
@@ -53,72 +52,6 @@ SIM_WALL_LIMIT = 170.0                        # s: the simulator stops itself af
 
 
 # --- the simulator as a subprocess -----------------------------------------------------------------------------
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def quadstation_command() -> list[str]:
-    """`quadstation` from this interpreter's environment (the console script), else the same entry point."""
-    script = Path(sys.executable).with_name("quadstation")
-    if script.exists():
-        return [str(script)]
-    return [sys.executable, "-m", "offboard.cli"]
-
-
-class SimProcess:
-    """`quadstation sim ARGS` in a subprocess, with its output in files and a bounded shutdown."""
-
-    def __init__(self, args: list[str], workdir: Path):
-        workdir.mkdir(parents=True, exist_ok=True)
-        self.stdout_path = workdir / "sim.stdout"
-        self.stderr_path = workdir / "sim.stderr"
-        self.stats_path = workdir / "sim-stats.json"
-        self.cmd = [*quadstation_command(), "sim", *args, "--duration", str(SIM_WALL_LIMIT),
-                    "--stats", str(self.stats_path)]
-        self._out = open(self.stdout_path, "wb")
-        self._err = open(self.stderr_path, "wb")
-        self.proc = subprocess.Popen(self.cmd, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     cwd=ROOT)
-        self.returncode: int | None = None
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGTERM, wait up to timeout, then SIGKILL; the exit code."""
-        if self.returncode is not None:
-            return self.returncode
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-        self.returncode = self.proc.returncode
-        self._out.close()
-        self._err.close()
-        return self.returncode
-
-    def stats(self):
-        try:
-            return json.loads(self.stats_path.read_text())
-        except (OSError, ValueError):
-            return None
-
-    def log(self, limit: int = 4000) -> str:
-        parts = [f"command: {' '.join(self.cmd)}", f"running: {self.alive()} (exit code {self.proc.poll()})"]
-        for name, path in (("stdout", self.stdout_path), ("stderr", self.stderr_path)):
-            try:
-                text = path.read_bytes().decode(errors="replace")
-            except OSError:
-                text = ""
-            parts.append(f"--- simulator {name} (last {limit} chars) ---\n{text[-limit:]}")
-        return "\n".join(parts)
-
-
 # --- one MAVSDK session over the whole flight --------------------------------------------------------------------
 async def next_value(factory, pred=lambda x: True, timeout: float = 10.0, what: str = "telemetry"):
     """The first value of a MAVSDK subscription that satisfies pred, within timeout (TimeoutError says what)."""
@@ -273,7 +206,8 @@ class Drone:
 def sim(tmp_path_factory):
     api_port = free_udp_port()
     workdir = tmp_path_factory.mktemp("sim_mavsdk")
-    proc = SimProcess(["--gcs-port", "off", "--api-port", str(api_port), "--api-local-port", "0"], workdir)
+    proc = SimProcess(["--gcs-port", "off", "--api-port", str(api_port), "--api-local-port", "0"], workdir,
+                      SIM_WALL_LIMIT)
     proc.api_port = api_port
     try:
         yield proc

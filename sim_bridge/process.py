@@ -1,0 +1,107 @@
+"""`quadstation sim` as a child process: started on given ports with a bounded life, stopped with SIGTERM
+(then SIGKILL), its output and exit statistics kept in files. Used by the end-to-end tests and benchmarks,
+and by anything that needs a simulated vehicle in its own process."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+_SERIAL = itertools.count()
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def quadstation_command() -> list[str]:
+    """`quadstation` from this interpreter's environment (the console script), else the same entry point."""
+    script = Path(sys.executable).with_name("quadstation")
+    if script.exists():
+        return [str(script)]
+    return [sys.executable, "-m", "offboard.cli"]
+
+
+def iter_frames(data: bytes):
+    """(msgid, frame bytes) of each MAVLink 1/2 frame in a datagram (no CRC check: for counting and filtering)."""
+    i = 0
+    while i < len(data):
+        stx = data[i]
+        if stx == 0xFD and i + 10 <= len(data):
+            n = 10 + data[i + 1] + 2 + (13 if data[i + 2] & 0x01 else 0)
+            msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+        elif stx == 0xFE and i + 6 <= len(data):
+            n = 6 + data[i + 1] + 2
+            msgid = data[i + 5]
+        else:
+            return
+        yield msgid, data[i:i + n]
+        i += n
+
+
+class SimProcess:
+    """`quadstation sim ARGS --duration LIMIT --stats FILE` with stdout and stderr in files under workdir."""
+
+    def __init__(self, args: list[str], workdir: Path, limit_s: float, *, tag: str | None = None):
+        workdir.mkdir(parents=True, exist_ok=True)
+        tag = tag or f"sim-{next(_SERIAL)}"
+        self.stdout_path = workdir / f"{tag}.stdout"
+        self.stderr_path = workdir / f"{tag}.stderr"
+        self.stats_path = workdir / f"{tag}-stats.json"
+        self.cmd = [*quadstation_command(), "sim", *args, "--duration", str(limit_s), "--stats", str(self.stats_path)]
+        self._out = open(self.stdout_path, "wb")  # noqa: SIM115 - closed in stop()
+        self._err = open(self.stderr_path, "wb")  # noqa: SIM115
+        self.proc = subprocess.Popen(self.cmd, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
+                                     cwd=ROOT)
+        self.returncode: int | None = None
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGTERM, wait up to timeout, then SIGKILL; the exit code."""
+        if self.returncode is not None:
+            return self.returncode
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self.returncode = self.proc.returncode
+        self._out.close()
+        self._err.close()
+        return self.returncode
+
+    def stats(self):
+        """The statistics the simulator wrote at exit (a list, one entry per vehicle), or None."""
+        try:
+            return json.loads(self.stats_path.read_text())
+        except (OSError, ValueError):
+            return None
+
+    def stderr(self, limit: int = 2000) -> str:
+        try:
+            return self.stderr_path.read_bytes().decode(errors="replace")[-limit:]
+        except OSError:
+            return ""
+
+    def log(self, limit: int = 4000) -> str:
+        parts = [f"simulator command: {' '.join(self.cmd)}", f"running: {self.alive()} (exit {self.proc.poll()})"]
+        for name, path in (("stdout", self.stdout_path), ("stderr", self.stderr_path)):
+            try:
+                text = path.read_bytes().decode(errors="replace")
+            except OSError:
+                text = ""
+            parts.append(f"--- simulator {name} (last {limit} chars) ---\n{text[-limit:]}")
+        return "\n".join(parts)
