@@ -31,6 +31,18 @@ def quadstation_command() -> list[str]:
     return [sys.executable, "-m", "offboard.cli"]
 
 
+def terminate(proc: subprocess.Popen, timeout: float = 10.0) -> int:
+    """SIGTERM, wait up to timeout, then SIGKILL; the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    return proc.returncode
+
+
 def iter_frames(data: bytes):
     """(msgid, frame bytes) of each MAVLink 1/2 frame in a datagram (no CRC check: for counting and filtering)."""
     i = 0
@@ -71,14 +83,7 @@ class SimProcess:
         """SIGTERM, wait up to timeout, then SIGKILL; the exit code."""
         if self.returncode is not None:
             return self.returncode
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-        self.returncode = self.proc.returncode
+        self.returncode = terminate(self.proc, timeout)
         self._out.close()
         self._err.close()
         return self.returncode

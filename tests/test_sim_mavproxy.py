@@ -29,7 +29,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -40,7 +39,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim_bridge.process import SimProcess, free_udp_port, iter_frames  # noqa: E402
+from sim_bridge.process import SimProcess, free_udp_port, iter_frames, terminate  # noqa: E402
 from sim_bridge.settings import PARAM_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,15 +169,9 @@ class MavproxyRun:
         return None
 
     def stop(self, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
+        rc = terminate(self.proc, timeout)
         self.reader.join(5.0)
-        return self.proc.returncode
+        return rc
 
     def transcript(self) -> str:
         return "\n".join(f"  {t - self.t0:6.2f} {line}" for t, line in self.lines if "Unloading module" not in line)
