@@ -33,6 +33,15 @@ class StepRecord:
     omega_r: np.ndarray      # rotor speed w_r the nominal F used
 
 
+def channel_mask(channels) -> tuple[np.ndarray, bool]:
+    """The per-channel estimate mask over [phi, theta, psi, x, y, z] (1 = estimate applied), validated, and
+    whether every channel is on (then the multiply can be skipped)."""
+    mask = np.asarray(channels, float)
+    if mask.shape != (6,) or not np.all(np.isfinite(mask)):
+        raise ValueError("channels must be six numbers over [phi, theta, psi, x, y, z]")
+    return mask, bool(np.all(mask == 1.0))
+
+
 class Compensator:
     """No compensation (Gamma_hat = 0); the base of the others."""
 

@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.compensators.base import Compensator, StepRecord
+from offboard.compensators.base import Compensator, StepRecord, channel_mask
 from offboard.compensators.tde import DelayedPerturbation, desired_dynamics_fg
 
 FB_DELAYS = ("delayed", "current")
@@ -125,9 +125,7 @@ class HierarchicalCompensator(Compensator):
             raise ValueError(f"unknown smpc {opts['smpc']!r}; known: {', '.join(SMPC_FORMS)}")
         if not (np.isfinite(sm_rate) and sm_rate >= 0):
             raise ValueError("sm_rate must be finite and >= 0 (1/s)")
-        mask = np.asarray(channels, float)
-        if mask.shape != (6,) or not np.all(np.isfinite(mask)):
-            raise ValueError("channels must be six numbers over [phi, theta, psi, x, y, z]")
+        mask, all_channels = channel_mask(channels)
         self.form = form
         self.options = opts
         self.fb_delay = opts["fb_delay"]
@@ -135,7 +133,7 @@ class HierarchicalCompensator(Compensator):
         self.sm_rate = float(sm_rate)
         self.sm_step = 1.0 if self.smpc == "printed" else self.sm_rate * dt
         self.mask = mask
-        self._all_channels = bool(np.all(mask == 1.0))
+        self._all_channels = all_channels
         self.filter = MeasurementFilter(filter_hz, dt)
         self.filter_hz = filter_hz
         self.delayed = DelayedPerturbation(opts["acceleration"], opts["inputs"], dt)

@@ -27,7 +27,7 @@ from collections import deque
 
 import numpy as np
 
-from offboard.compensators.base import Compensator, StepRecord
+from offboard.compensators.base import Compensator, StepRecord, channel_mask
 from offboard.model.dynamics import nominal_fg
 
 ACCELERATIONS = ("velocity", "printed", "position")
@@ -89,7 +89,7 @@ class TimeDelayEstimator(Compensator):
                  inputs: str = "applied", channels=(1, 1, 1, 1, 1, 1)):
         super().__init__(params, dt)
         self.delayed = DelayedPerturbation(acceleration, inputs, dt)
-        self.mask = np.asarray(channels, float)
+        self.mask, _ = channel_mask(channels)
 
     def reset(self) -> None:
         super().reset()

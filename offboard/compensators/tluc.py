@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.compensators.base import Compensator, StepRecord
+from offboard.compensators.base import Compensator, StepRecord, channel_mask
 from offboard.compensators.hpc import MeasurementFilter
 from offboard.compensators.tde import DelayedPerturbation
 
@@ -78,14 +78,12 @@ class ThreeLoopCompensator(Compensator):
             opts["acceleration"] = acceleration
         if inputs is not None:
             opts["inputs"] = inputs
-        mask = np.asarray(channels, float)
-        if mask.shape != (6,) or not np.all(np.isfinite(mask)):
-            raise ValueError("channels must be six numbers over [phi, theta, psi, x, y, z]")
+        mask, all_channels = channel_mask(channels)
         self.form = form
         self.options = opts
         self.n_loops = int(loops)
         self.mask = mask
-        self._all_channels = bool(np.all(mask == 1.0))
+        self._all_channels = all_channels
         self.filter = MeasurementFilter(filter_hz, dt)
         self.filter_hz = filter_hz
         self.delayed = DelayedPerturbation(opts["acceleration"], opts["inputs"], dt)
