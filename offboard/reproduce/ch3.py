@@ -21,7 +21,7 @@ from offboard.controllers.sliding import SlidingModeStack
 from offboard.model.vehicle import Vehicle, rolling_spider
 from offboard.references.base import Reference
 from offboard.references.circle import Circle
-from offboard.reproduce.framework import Claim, Row, StudyResult, Table, compare_claim, rms_rows
+from offboard.reproduce.framework import Claim, Row, StudyResult, Table, compare_claim, flight_rms, rms_rows
 from sim_bridge.perturbations import InputSine
 from sim_bridge.simulate import FlightLog, simulate
 
@@ -91,10 +91,6 @@ def reduction_claim(cid: str, text: str, better: float | None, worse: float | No
     return compare_claim(cid, text, better, worse, table=table, labels=labels)
 
 
-def _rms(log: FlightLog, ch: str) -> float | None:
-    return None if log.diverged else log.rms()[ch]
-
-
 def run(quick: bool = False) -> StudyResult:
     vehicle = rolling_spider()
     dt = 0.005
@@ -157,8 +153,9 @@ def run(quick: bool = False) -> StudyResult:
                   rows, notes)
 
     def claim_rms(cid, ch, worse_label, better_label, text):
-        return reduction_claim(cid, text, _rms(flights[better_label], ch), _rms(flights[worse_label], ch), ch,
-                               table="3.2", labels=(f"{better_label} e_{ch},rms", f"{worse_label} e_{ch},rms"))
+        better, worse = flight_rms(flights[better_label], ch), flight_rms(flights[worse_label], ch)
+        labels = (f"{better_label} e_{ch},rms", f"{worse_label} e_{ch},rms")
+        return reduction_claim(cid, text, better, worse, ch, table="3.2", labels=labels)
 
     txt = ("Table 3.2 / Ch. 3.7: with the HPC e_{ch},rms falls from {a} to {b}; 'the HPC verified good "
            "performance to keep the entire system stable and to reduce the effect of the applied perturbation'")

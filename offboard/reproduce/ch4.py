@@ -18,7 +18,7 @@ from offboard.controllers.registry import make_controller
 from offboard.model.vehicle import rolling_spider
 from offboard.references.figure_eight import FigureEight
 from offboard.reproduce.ch3 import peak_reading_sine, reduction_claim
-from offboard.reproduce.framework import Row, StudyResult, Table, rms_rows
+from offboard.reproduce.framework import Row, StudyResult, Table, flight_rms, rms_rows
 from sim_bridge.perturbations import InputSine
 from sim_bridge.simulate import FlightLog, simulate
 
@@ -33,10 +33,6 @@ TABLE_41_IX = 0.6860e-3   # kg m^2, Table 4.1 (Table 3.1: 0.0686e-3)
 def table_41_ix_is_physical(iy: float = 0.0920e-3, iz: float = 0.1366e-3) -> bool:
     """Whether Table 4.1's I_x can belong to a rigid body with Table 4.1's I_y, I_z (it cannot)."""
     return TABLE_41_IX <= iy + iz
-
-
-def _rms(log: FlightLog, ch: str) -> float | None:
-    return None if log.diverged else log.rms()[ch]
 
 
 def run(quick: bool = False) -> StudyResult:
@@ -111,8 +107,8 @@ def run(quick: bool = False) -> StudyResult:
             ("-peak-umax", "ERLSM (peak u_max)", "TLUC-ERLSM (peak u_max)", " (u_i,max read as the peak |u_i|)")):
         for ch in ("x", "y", "z"):
             t = txt.format(ch=ch, a=T["TLUC not applied"][ch], b=T["TLUC applied"][ch]) + extra
-            claims.append(reduction_claim(f"tluc-reduces-e{ch}{suffix}", t, _rms(flights[better], ch),
-                                          _rms(flights[worse], ch), ch, table="4.2",
+            claims.append(reduction_claim(f"tluc-reduces-e{ch}{suffix}", t, flight_rms(flights[better], ch),
+                                          flight_rms(flights[worse], ch), ch, table="4.2",
                                           labels=(f"{better} e_{ch},rms", f"{worse} e_{ch},rms")))
     return StudyResult(
         table=table, claims=claims, flights=flights,

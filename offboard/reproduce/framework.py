@@ -62,6 +62,11 @@ class StudyResult:
     figure_groups: dict[str, list[str]] = field(default_factory=dict)  # figure stem -> flight labels
 
 
+def flight_rms(log: FlightLog, ch: str) -> float | None:
+    """Whole-flight RMS of one channel's error; None for a flight that diverged."""
+    return None if log.diverged else log.rms()[ch]
+
+
 def rms_rows(log: FlightLog, case: str, thesis: dict[str, float | None], channels=("x", "y", "z"),
              t_from: float = 0.0) -> list[Row]:
     """Rows e_<ch>_rms for a flight; a diverged flight gives None with the cause in the note."""
