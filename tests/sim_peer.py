@@ -11,6 +11,7 @@ import time
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
 from sim_bridge.server import SimConfig, SimServer  # noqa: E402
@@ -78,6 +79,28 @@ class Client:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def mode_of(hb) -> str:
+    """The PX4 mode name of a HEARTBEAT."""
+    return mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
+
+
+def wait_mode(c: Client, name: str, timeout: float = 5.0):
+    return c.wait("HEARTBEAT", lambda h: mode_of(h) == name, timeout)
+
+
+def wait_text(c: Client, fragment: str, timeout: float = 5.0):
+    """The first STATUSTEXT containing fragment (MAVLink 2 chunks, same id, joined)."""
+    parts: dict = {}
+
+    def pred(s):
+        if not s.id:
+            return fragment in s.text
+        parts.setdefault(s.id, {})[s.chunk_seq] = s.text
+        return fragment in "".join(t for _, t in sorted(parts[s.id].items()))
+
+    return c.wait("STATUSTEXT", pred, timeout)
 
 
 @pytest.fixture

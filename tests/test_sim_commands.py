@@ -11,9 +11,8 @@ from __future__ import annotations
 import math
 import time
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
-from sim_peer import Client
+from sim_peer import Client, mode_of, wait_mode, wait_text
 
 from sim_bridge.mavlink.mission import local_to_global
 
@@ -21,27 +20,6 @@ M = mavlink2
 NAN = float("nan")
 SPEED = 2.5
 FAST = {"MIS_TAKEOFF_ALT": 1.0, "COM_DISARM_LAND": 0.5}
-
-
-def mode_of(hb) -> str:
-    return mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
-
-
-def wait_mode(c: Client, name: str, timeout: float = 5.0):
-    return c.wait("HEARTBEAT", lambda h: mode_of(h) == name, timeout)
-
-
-def wait_text(c: Client, fragment: str, timeout: float = 5.0):
-    """The first STATUSTEXT containing fragment (MAVLink 2 chunks, same id, joined)."""
-    parts: dict = {}
-
-    def pred(s):
-        if not s.id:
-            return fragment in s.text
-        parts.setdefault(s.id, {})[s.chunk_seq] = s.text
-        return fragment in "".join(t for _, t in sorted(parts[s.id].items()))
-
-    return c.wait("STATUSTEXT", pred, timeout)
 
 
 def relative_alt(c: Client) -> float:

@@ -9,9 +9,8 @@ import time
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
-from sim_peer import Client
+from sim_peer import Client, wait_mode, wait_text
 
 from offboard.model.rotation import rotation_matrix
 from sim_bridge.mavlink.offboard import (
@@ -29,26 +28,6 @@ NAN = float("nan")
 SPEED = 2.5
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 POS_YAW = 0b0000_1101_1111_1000          # position + yaw (MAVSDK's set_position_ned)
-
-
-def mode_of(hb) -> str:
-    return mavutil.interpret_px4_mode(hb.base_mode, hb.custom_mode)
-
-
-def wait_mode(c: Client, name: str, timeout: float = 5.0):
-    return c.wait("HEARTBEAT", lambda h: mode_of(h) == name, timeout)
-
-
-def wait_text(c: Client, fragment: str, timeout: float = 5.0):
-    parts: dict = {}
-
-    def pred(s):
-        if not s.id:
-            return fragment in s.text
-        parts.setdefault(s.id, {})[s.chunk_seq] = s.text
-        return fragment in "".join(t for _, t in sorted(parts[s.id].items()))
-
-    return c.wait("STATUSTEXT", pred, timeout)
 
 
 def param(c: Client, name: str) -> float:
