@@ -164,11 +164,12 @@ class Adapter:
     def _build(self, cmd, state, ref):  # pragma: no cover - interface
         raise NotImplementedError
 
-    def hold(self, state: State | None, reason: str) -> tuple[list, SetpointReport]:
+    def hold(self, state: State | None, reason: str, *, warn: bool = True) -> tuple[list, SetpointReport]:
         """A safe setpoint flown by the autopilot's own cascade: hold the last finite measured position and yaw,
-        or with no usable state, zero velocity. Counted in .holds and logged once per reason."""
+        or with no usable state, zero velocity. Counted in .holds and logged once per reason (warn=False: not
+        logged, for holds that are part of the plan, e.g. starting a lockstep vehicle's clock)."""
         self.holds += 1
-        if reason not in self._warned:
+        if warn and reason not in self._warned:
             self._warned.add(reason)
             log.warning("%s: sending a hold setpoint instead of the command: %s", type(self).__name__, reason)
         X, _ = self._state_row(state)

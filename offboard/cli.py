@@ -36,6 +36,24 @@ def _router(argv):
     return router_main(argv)
 
 
+def _offboard(argv):
+    from offboard.service_cli import offboard_main
+
+    return offboard_main(argv)
+
+
+def _trial(argv):
+    from offboard.service_cli import trial_main
+
+    return trial_main(argv)
+
+
+def _up(argv):
+    from offboard.service_cli import up_main
+
+    return up_main(argv)
+
+
 def _controllers(argv):
     ap = argparse.ArgumentParser(prog="quadstation controllers", description="List the controller stacks.")
     ap.parse_args(argv)
@@ -71,6 +89,9 @@ def _vehicles(argv):
 
 
 COMMANDS = {
+    "up": (_up, "the main job: simulated vehicle + offboard service + web view, on embedded defaults"),
+    "offboard": (_offboard, "fly a mission with a thesis controller over MAVLink (or serve zenoh commands)"),
+    "trial": (_trial, "fly controllers end to end over MAVLink against the simulated vehicle, print RMS tables"),
     "reproduce": (_reproduce, "run the thesis's simulation studies and compare with its tables"),
     "sim": (_sim, "run the built-in simulated vehicle(s), speaking MAVLink 2 like PX4 SITL"),
     "router": (_router, "run a zenoh router so services and monitors on other machines can meet"),

@@ -1,4 +1,5 @@
-"""References by name: make_reference("circle"), make_reference("missions/square.json", speed=0.3).
+"""References by name: make_reference("circle"), make_reference("missions/square.json", speed=0.3),
+make_reference("survey.plan").
 
     make_reference(name_or_file, **kw) -> Reference
     available_references() -> list of names
@@ -9,10 +10,13 @@ Names (keyword arguments go to the class's constructor):
   figure8   offboard.references.figure_eight.FigureEight      (imported when asked for)
   ch6       offboard.references.ch6.Ch6Trajectory             the Ch. 6 trajectory (imported when asked for)
   leader    offboard.references.leader.FollowerReference      Ch. 5 leader-follower (imported when asked for)
-A path ending in .json or .toml is a waypoint mission (offboard.references.waypoints.load_waypoints,
-format in docs/waypoints.md), and the stem of a mission shipped in offboard/references/missions (e.g.
-"square") names that file. The lazily imported modules are optional: asking for one that is missing
-raises UnknownReference saying which module is missing.
+A path ending in .json, .toml, .yaml or .yml is a waypoint mission (offboard.references.waypoints.
+load_waypoints, format in docs/waypoints.md); a path ending in .plan is a QGroundControl plan flown as a
+waypoint mission (offboard.references.plan_mission.plan_reference, imported when asked for: its NAV items
+become NED waypoints around the plan's home, the skipped items are listed in the reference's `notes`; see
+docs/waypoints.md). The stem of a mission shipped in offboard/references/missions (e.g. "square") names that
+file. Keyword arguments go to the loader (speed=, blend=, tail=, name=, ...). The lazily imported modules are
+optional: asking for one that is missing raises UnknownReference saying which module is missing.
 """
 
 from __future__ import annotations
@@ -24,7 +28,8 @@ from offboard.references.base import Hover, Reference
 from offboard.references.circle import Circle
 from offboard.references.waypoints import bundled_missions, load_waypoints
 
-WAYPOINT_SUFFIXES = (".json", ".toml")
+WAYPOINT_SUFFIXES = (".json", ".toml", ".yaml", ".yml")
+PLAN_SUFFIXES = (".plan",)
 
 # name -> (module, class); the first two are imported above, the others when asked for
 REFERENCES: dict[str, tuple[str, str]] = {
@@ -72,24 +77,36 @@ def reference_class(name: str) -> type[Reference]:
 
 
 def _looks_like_file(text: str) -> bool:
-    """A path, not a name: registered names have no suffix and no directory (a .yaml path gets the loader's
-    clear 'JSON or TOML only' error rather than 'unknown reference')."""
+    """A path, not a name: registered names have no suffix and no directory (a path with another suffix gets
+    the loader's clear 'waypoint files are .json, .toml, .yaml or .yml' error rather than 'unknown
+    reference')."""
     return bool(Path(text).suffix) or "/" in text or "\\" in text
 
 
+def load_mission_file(path: str | Path, **kw) -> Reference:
+    """A mission file by suffix: .plan -> plan_reference, anything else -> load_waypoints (which refuses
+    suffixes other than .json / .toml / .yaml / .yml with a clear WaypointError)."""
+    if Path(path).suffix.lower() in PLAN_SUFFIXES:
+        from offboard.references.plan_mission import plan_reference
+
+        return plan_reference(path, **kw)
+    return load_waypoints(path, **kw)
+
+
 def make_reference(name_or_file: str | Path, **kw) -> Reference:
-    """Build a reference by registered name, shipped mission stem, or waypoint file path (.json / .toml)."""
+    """Build a reference by registered name, shipped mission stem, or mission file path (.json / .toml /
+    .yaml / .yml waypoint file, or a QGroundControl .plan)."""
     text = str(name_or_file)
     if isinstance(name_or_file, Path) or _looks_like_file(text):
-        return load_waypoints(text, **kw)
+        return load_mission_file(text, **kw)
     if text in REFERENCES:
         return reference_class(text)(**kw)
     missions = bundled_missions()
     if text in missions:
-        return load_waypoints(missions[text], **kw)
+        return load_mission_file(missions[text], **kw)
     raise UnknownReference(_unknown_message(text))
 
 
 def _unknown_message(text: str) -> str:
-    return (f"unknown reference {text!r}; known: {', '.join(available_references())}, or a waypoint file "
-            f"ending in {' / '.join(WAYPOINT_SUFFIXES)}")
+    return (f"unknown reference {text!r}; known: {', '.join(available_references())}, or a mission file "
+            f"ending in {' / '.join(WAYPOINT_SUFFIXES + PLAN_SUFFIXES)}")

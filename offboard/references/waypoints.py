@@ -2,7 +2,7 @@
 
     WaypointPath(points, yaw=None, durations=None, speed=0.5, hold=0.0, start=None, closed=False,
                  blend="stop", tail=2.0)
-    load_waypoints("mission.json" | "mission.toml")      (format: docs/waypoints.md)
+    load_waypoints("mission.json" | ".toml" | ".yaml" | ".yml")      (format: docs/waypoints.md)
 
 Segments. Each leg from waypoint i to waypoint i+1 is a fifth-order polynomial in s = (t - t_i) / T_i with
 position and velocity given at both ends and zero acceleration there (quintic Hermite). With zero end
@@ -48,6 +48,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from offboard.references.base import Reference
 from offboard.types import ReferenceSample
@@ -55,6 +56,7 @@ from offboard.types import ReferenceSample
 BLENDS = ("stop", "through")
 PEAK_SPEED_FACTOR = 1.875  # max of d/ds (10 s^3 - 15 s^4 + 6 s^5), at s = 1/2
 MISSION_DIR = Path(__file__).with_name("missions")
+WAYPOINT_FILE_SUFFIXES = (".json", ".toml", ".yaml", ".yml")
 
 
 class WaypointError(ValueError):
@@ -394,17 +396,26 @@ def _from_dict(data, origin: str, overrides: dict) -> WaypointPath:
     return WaypointPath(points, **kw)
 
 
+def _yaml_error(exc: yaml.YAMLError) -> str:
+    """A one-line description of a YAML syntax error with its line and column."""
+    problem = getattr(exc, "problem", None)
+    mark = getattr(exc, "problem_mark", None)
+    if problem and mark is not None:
+        return f"{problem} at line {mark.line + 1}, column {mark.column + 1}"
+    return " ".join(str(exc).split())
+
+
 def load_waypoints(path: str | Path, **overrides) -> WaypointPath:
-    """Load a waypoint mission from a .json or .toml file (format: docs/waypoints.md).
+    """Load a waypoint mission from a .json, .toml, .yaml or .yml file (format: docs/waypoints.md).
 
     Keyword overrides (speed=, blend=, tail=, ...) replace the file's values. Every error names the file
-    and the offending field.
+    and the offending field. YAML is read with yaml.safe_load (plain data only, no tags that build objects).
     """
     p = Path(path)
     suffix = p.suffix.lower()
-    if suffix not in (".json", ".toml"):
-        raise WaypointError(f"{p}: waypoint files are .json or .toml (YAML is not supported: no YAML parser "
-                            "is a dependency)")
+    if suffix not in WAYPOINT_FILE_SUFFIXES:
+        raise WaypointError(f"{p}: waypoint files are .json, .toml, .yaml or .yml (a QGroundControl .plan is "
+                            "read by offboard.references.plan_mission, or make_reference)")
     if not p.exists():
         raise WaypointError(f"{p}: no such waypoint file")
     text = p.read_text()
@@ -413,11 +424,19 @@ def load_waypoints(path: str | Path, **overrides) -> WaypointPath:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise WaypointError(f"{p}: not valid JSON: {exc}") from None
-    else:
+    elif suffix == ".toml":
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise WaypointError(f"{p}: not valid TOML: {exc}") from None
+    else:
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise WaypointError(f"{p}: not valid YAML: {_yaml_error(exc)}") from None
+        if not isinstance(data, dict):
+            got = "an empty document" if data is None else f"a {type(data).__name__}"
+            raise WaypointError(f"{p}: the top level must be a YAML mapping with a 'waypoints' list (got {got})")
     kw = dict(overrides)
     data_name = data.get("name") if isinstance(data, dict) else None
     if data_name is None and "name" not in kw:
@@ -426,11 +445,12 @@ def load_waypoints(path: str | Path, **overrides) -> WaypointPath:
 
 
 def bundled_missions() -> dict[str, Path]:
-    """The mission files shipped in offboard/references/missions, by stem."""
+    """The mission files shipped in offboard/references/missions, by stem (waypoint files and .plan files)."""
     if not MISSION_DIR.is_dir():
         return {}
-    return {f.stem: f for f in sorted(MISSION_DIR.iterdir()) if f.suffix.lower() in (".json", ".toml")}
+    suffixes = (*WAYPOINT_FILE_SUFFIXES, ".plan")
+    return {f.stem: f for f in sorted(MISSION_DIR.iterdir()) if f.suffix.lower() in suffixes}
 
 
 __all__: Sequence[str] = ("WaypointPath", "WaypointError", "load_waypoints", "waypoints_from_dict",
-                          "bundled_missions", "BLENDS")
+                          "bundled_missions", "BLENDS", "WAYPOINT_FILE_SUFFIXES")

@@ -1,0 +1,908 @@
+"""The offboard control service: the thesis controllers flying one vehicle over MAVLink at a fixed rate.
+
+    svc = OffboardService(ServiceConfig(connect="udpin://127.0.0.1:14540", controller="hpc-erlsm"))
+    svc.start()                      # link, vehicle, parameters, adapter, telemetry, the fixed-rate loop
+    svc.arm(); svc.start_mission("circle"); svc.wait_plan_done(); svc.land(); svc.wait_disarmed()
+    svc.close()
+
+One period (`_step`, in the loop's thread; docs/offboard-service.md):
+  pending actions -> state (StateAssembler, fed by the link's reader thread) -> watchdog (stale, geofence)
+  -> reference (FlightPlan) -> controller (blended while a switch runs) -> watchdog (NaN, saturation)
+  -> adapter setpoint (or hold) -> send -> telemetry.
+Actions (arm, takeoff, mission, controller, perturbation, land) come from any thread (the CLI, zenoh command
+handlers). What must happen in step with the loop (a controller reset, a new plan) is queued and applied at
+the start of the next period, so the loop never sees half an action. Every action returns (ok, message).
+
+Real time: FixedRateLoop on absolute monotonic deadlines, its grid put `phase` after the arrival of the
+vehicle's ATTITUDE (docs/offboard-loop.md, "Phase"). Lockstep (`lockstep=True`, against `quadstation sim
+--lockstep`): each ODOMETRY the vehicle sends is answered by one period at once, in the link's reader thread,
+so the simulated time runs as fast as the two processes allow.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from gcs.commands import CommandClient as MavCommands
+from gcs.commands import CommandError, CommandTimeout
+from gcs.link import Link, LinkError, LinkEvent, connect
+from gcs.link import M as mavlink2
+from gcs.params import ParamClient, ParamError
+from offboard.adapters import (
+    AdapterConfigError,
+    ArduPilotAttitudeAdapter,
+    PositionAdapter,
+    PX4AttitudeAdapter,
+    TorqueAdapter,
+)
+from offboard.autopilot import Autopilot, autopilot_for
+from offboard.controllers.registry import UnknownController, available, make_controller
+from offboard.flight_plan import FlightPlan
+from offboard.loop import FixedRateLoop, LoopTick
+from offboard.model.vehicle import Vehicle, load_vehicle
+from offboard.references.base import Reference, quintic
+from offboard.references.registry import make_reference
+from offboard.sim_perturbations import PerturbationError, clear_params, perturbation_params
+from offboard.state_estimate import StateAssembler
+from offboard.telemetry_out import RunningRms, desired_vector, period_payloads, tracking_error
+from offboard.types import Command, State
+from offboard.watchdog import Watchdog, WatchdogConfig
+
+log = logging.getLogger("quadstation.offboard")
+
+LEVELS = ("auto", "torque", "attitude", "position")
+SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
+AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
+LIFTOFF_HEIGHT = 0.02        # m above it: off the ground (compensators restart, see _liftoff)
+UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                  mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
+STATUS_PERIOD = 0.5          # s between periodic status samples
+
+
+class ServiceError(RuntimeError):
+    """The service could not do what it was asked (no vehicle, refused by the vehicle, a failsafe)."""
+
+
+class ConfigError(ValueError):
+    """Bad configuration: unknown controller, bad rate, unreadable vehicle or mission file."""
+
+
+@dataclass
+class ServiceConfig:
+    connect: str = "udpin://127.0.0.1:14540"
+    controller: str = "hpc-erlsm"
+    vehicle: str | Path | Vehicle = "rolling-spider"   # built-in name or TOML file (what the controller models)
+    rate: float = 200.0                    # Hz, loop rate (up to 1 kHz)
+    level: str = "auto"                    # auto: torque on the built-in sim, attitude on PX4 / ArduPilot
+    name: str = "v1"                       # the vehicle's name in the zenoh key space
+    sysid: int | None = None               # None: the first vehicle heard
+    lockstep: bool = False
+    phase: float = 0.001                   # s after the ATTITUDE arrival where the loop's deadlines sit
+    takeoff_altitude: float = 1.0          # m
+    end_hold: float = 1.0                  # s held at a mission's last point
+    switch_blend: float = 0.25             # s over which a new controller takes over from the old one
+    vehicle_timeout: float = 10.0          # s to hear the vehicle's first HEARTBEAT
+    controller_options: dict = field(default_factory=dict)
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    telemetry: bool = True
+    zenoh_connect: str | None = None
+    zenoh_listen: str | None = None
+    keep_log: bool = False                 # keep every period (trials); otherwise running RMS only
+    link_timeout: float = 3.0              # s without HEARTBEAT -> link lost
+    liftoff_reset: bool = True             # treat the compensators at liftoff (OffboardService._reset_compensator)
+    ground_compensator: str = "reset-at-liftoff"   # or "hold": kept at zero on the ground until liftoff
+
+    def validate(self) -> None:
+        try:
+            rate = float(self.rate)
+        except (TypeError, ValueError):
+            raise ConfigError(f"--rate must be a number of Hz (got {self.rate!r})") from None
+        if not (math.isfinite(rate) and 1.0 <= rate <= 1000.0):
+            raise ConfigError(f"--rate must lie in 1..1000 Hz (got {self.rate!r})")
+        if self.level not in LEVELS:
+            raise ConfigError(f"--level must be one of {', '.join(LEVELS)} (got {self.level!r})")
+        if self.controller not in available():
+            raise ConfigError(f"unknown controller {self.controller!r}; known: {', '.join(available())}")
+        if not (0.0 <= self.phase < 1.0 / rate):
+            raise ConfigError(f"phase must lie in [0, period) (got {self.phase!r})")
+        if self.ground_compensator not in ("reset-at-liftoff", "hold"):
+            raise ConfigError("ground_compensator must be 'reset-at-liftoff' or 'hold'")
+        if not (math.isfinite(self.switch_blend) and self.switch_blend >= 0):
+            raise ConfigError("switch_blend must be >= 0 s")
+
+
+@dataclass
+class PeriodLog:
+    """What the service keeps of each period when keep_log is set (trials)."""
+
+    t: list = field(default_factory=list)
+    X: list = field(default_factory=list)
+    Xd: list = field(default_factory=list)
+    u: list = field(default_factory=list)
+    in_mission: list = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(getattr(self, k)) for k in ("t", "X", "Xd", "u", "in_mission")}
+
+
+@dataclass
+class _Switch:
+    old: object
+    t0: float
+    length: float
+
+
+def _blend(a: Command, b: Command, w: float) -> Command:
+    """(1 - w) a + w b on the commanded values; flags of either."""
+    def mix(x, y):
+        return ((1.0 - w) * np.asarray(x, float) + w * np.asarray(y, float))
+    return replace(b, u=mix(a.u, b.u), U=mix(a.U, b.U), omega=mix(a.omega, b.omega),
+                   attitude=mix(a.attitude, b.attitude), saturated=np.asarray(a.saturated) | np.asarray(b.saturated),
+                   nonfinite=np.asarray(a.nonfinite) | np.asarray(b.nonfinite))
+
+
+def load_mission(name_or_file: str | Path | Reference) -> Reference:
+    """A mission reference by name or file (ConfigError with the reason)."""
+    if isinstance(name_or_file, Reference):
+        return name_or_file
+    try:
+        return make_reference(str(name_or_file))
+    except (ValueError, OSError, KeyError, TypeError) as exc:
+        raise ConfigError(f"mission {name_or_file!s}: {exc}") from None
+
+
+class OffboardService:
+    def __init__(self, config: ServiceConfig, *, on_event: Callable[[str, str], None] | None = None):
+        config.validate()
+        self.config = config
+        self.period = 1.0 / float(config.rate)
+        try:
+            self.vehicle = config.vehicle if isinstance(config.vehicle, Vehicle) else load_vehicle(config.vehicle)
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"vehicle {config.vehicle}: {exc}") from None
+        self.controller = self._build_controller(config.controller)
+        self.controller_name = config.controller
+        self.on_event = on_event
+        self.watchdog = Watchdog(config.watchdog, self.period)
+        self.assembler = StateAssembler(system=config.sysid)
+        self._state_lock = threading.Lock()
+        self._pending: deque = deque()
+        self._switch: _Switch | None = None
+        self.plan: FlightPlan | None = None
+        self.phase = "connecting"          # connecting | ground | armed | takeoff | hover | mission | landing
+        self.failsafe = ""
+        self.origin: np.ndarray | None = None
+        self.rms = RunningRms()
+        self.log = PeriodLog() if config.keep_log else None
+        self.events: deque = deque(maxlen=500)
+        self.t = 0.0                        # service time of the last period (s)
+        self.ticks = 0
+        self.link: Link | None = None
+        self.loop: FixedRateLoop | None = None
+        self.autopilot: Autopilot | None = None
+        self.adapter = None
+        self.params: dict = {}
+        self.last_cmd: Command | None = None
+        self.last_state: State | None = None
+        self.last_ref = None
+        self.last_E = np.full(6, math.nan)
+        self.link_ok = False
+        self._telemetry = None
+        self._session = None
+        self._commands_server = None
+        self._last_status = -math.inf
+        self._status_key = None
+        self._t_att: float | None = None
+        self._lockstep_lock = threading.Lock()
+        self._lockstep_vt = -1
+        self._lockstep_ticks = 0
+        self._closed = False
+        self.sysid: int | None = config.sysid
+        self.plan_vehicle_time = math.nan   # the vehicle's clock when the current plan started
+        self._ground_start = False          # the current plan started on the ground and has not lifted yet
+        self.compid = 1
+
+    # --- building blocks ----------------------------------------------------------------------------------------
+    def _build_controller(self, name: str):
+        try:
+            ctrl = make_controller(name, self.vehicle, dt=self.period, **self.config.controller_options)
+        except UnknownController as exc:
+            raise ConfigError(str(exc)) from None
+        except TypeError as exc:
+            raise ConfigError(f"controller {name!r}: {exc}") from None
+        # warm up: the first step loads the compiled kernels (about 10 ms) and must not land in the loop
+        ctrl.step(State(0.0, np.zeros(6), np.zeros(6)), FlightPlan.hold(0.0, np.zeros(3)).sample(0.0))
+        ctrl.reset()
+        return ctrl
+
+    def event(self, message: str, level: str = "info") -> None:
+        self.events.append((self.t, level, message))
+        getattr(log, "warning" if level == "warning" else level if level in ("info", "error", "debug") else "info")(
+            message)
+        if self.on_event is not None:
+            try:
+                self.on_event(level, message)
+            except Exception:  # noqa: BLE001 - a printer must not stop the service
+                pass
+        if self._telemetry is not None:
+            from gcs.telemetry.schemas import EventMsg
+            try:
+                self._telemetry.publish("events", EventMsg(t=self.t, message=message, level=level,
+                                                           source="offboard"))
+            except Exception:  # noqa: BLE001 - telemetry never stops the service
+                pass
+
+    # --- start and stop ---------------------------------------------------------------------------------------------
+    def start(self) -> OffboardService:
+        cfg = self.config
+        try:
+            self.link = connect(cfg.connect, timeout=cfg.link_timeout, on_event=self._link_event)
+        except (LinkError, ValueError, OSError) as exc:
+            raise ConfigError(f"--connect {cfg.connect}: {exc}") from None
+        info = self.link.wait_vehicle(cfg.sysid, timeout=cfg.vehicle_timeout)
+        if info is None:
+            self.close()
+            raise ServiceError(f"no vehicle heard on {cfg.connect} within {cfg.vehicle_timeout:g} s (is the vehicle "
+                               "or `quadstation sim` running and sending to this address?)")
+        self.sysid, self.compid = info.sysid, info.compid
+        self.link_ok = True
+        self.assembler.system = self.sysid
+        self.mav = MavCommands(self.link, self.sysid, self.compid)
+        self.paramc = ParamClient(self.link, self.sysid, self.compid)
+        is_sim = False
+        if info.is_px4:
+            try:
+                self.params.update({n: self.paramc.get(n, timeout=0.5, retries=1) for n in SIM_PARAMS})
+                is_sim = True
+            except ParamError:
+                is_sim = False
+        try:
+            self.autopilot = autopilot_for(info.autopilot, is_sim=is_sim)
+        except ValueError as exc:
+            self.close()
+            raise ServiceError(str(exc)) from None
+        self.adapter = self._make_adapter()
+        self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
+                   f"{self.controller_name} at {cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
+        self.link.subscribe(("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"), self._on_state, sysid=self.sysid)
+        self._request_streams()
+        if cfg.telemetry:
+            self._open_telemetry()
+        if cfg.lockstep:
+            # the lockstep vehicle advances one period per setpoint: start its clock
+            self._send(self.adapter.hold(None, "lockstep start", warn=False)[0])
+        if not self._wait_for(lambda: self.assembler.ready(), 5.0, kick=cfg.lockstep):
+            self.close()
+            raise ServiceError("the vehicle sends no ATTITUDE and LOCAL_POSITION_NED / ODOMETRY (asked for them "
+                               f"at {cfg.rate:g} Hz); the offboard loop needs both")
+        self.phase = "ground"
+        if cfg.lockstep:
+            # the chain is state -> period -> setpoint -> next state; start it once more now it is "ground"
+            self._send(self.adapter.hold(None, "lockstep start", warn=False)[0])
+            if not self.wait_service_time(2 * self.period, timeout=5.0):
+                self.close()
+                raise ServiceError("lockstep: the vehicle does not answer setpoints with ODOMETRY (is it "
+                                   "`quadstation sim --lockstep`?)")
+        else:
+            self._start_loop()
+        return self
+
+    def _make_adapter(self):
+        cfg, target = self.config, (self.sysid, self.compid)
+        level = cfg.level
+        if level == "auto":
+            level = "torque" if self.autopilot.kind == "sim" else "attitude"
+        try:
+            if level == "torque":
+                if self.autopilot.kind != "sim":
+                    raise ConfigError("the torque level needs the built-in simulated vehicle (SIM_TQ_MAX_* "
+                                      "parameters); a real autopilot flies --level attitude")
+                adapter = TorqueAdapter.from_params(self.params, target=target)
+            elif level == "attitude":
+                cls = ArduPilotAttitudeAdapter if self.autopilot.kind == "ardupilot" else PX4AttitudeAdapter
+                needed = list(cls.required_params())
+                if self.autopilot.kind == "ardupilot":
+                    values = {n: self.paramc.get(n) for n in needed}
+                    changes = ArduPilotAttitudeAdapter.param_changes(values)
+                    for n, v in changes.items():
+                        self.paramc.set(n, v)
+                        values[n] = v
+                        self.event(f"set {n} = {v} (ArduPilot reads SET_ATTITUDE_TARGET thrust as thrust only "
+                                   "with GUID_OPTIONS bit 3)")
+                else:
+                    values = {n: self.paramc.get(n) for n in needed}
+                self.params.update(values)
+                adapter = cls.from_params(self.params, mass=self.vehicle.mass, g=self.vehicle.g, target=target)
+            else:
+                adapter = PositionAdapter(target=target)
+        except AdapterConfigError as exc:
+            self.close()
+            raise ConfigError(f"the vehicle cannot be flown at the {level} level: {exc}") from None
+        except ParamError as exc:
+            self.close()
+            raise ServiceError(f"reading the vehicle's parameters failed: {exc}") from None
+        self.level = level
+        return adapter
+
+    def _request_streams(self) -> None:
+        """ATTITUDE + LOCAL_POSITION_NED at the loop rate (lockstep: one ODOMETRY per period instead), and the
+        50 Hz streams the loop does not read switched off on this link, so neither side packs or parses them."""
+        hz = float(self.config.rate)
+        used = ((mavlink2.MAVLINK_MSG_ID_ODOMETRY,) if self.config.lockstep else
+                (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
+        unused = [m for m in (mavlink2.MAVLINK_MSG_ID_ODOMETRY, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                              mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED) if m not in used]
+        unused += UNUSED_STREAMS
+        for mid in used:
+            try:
+                self.mav.set_message_interval(mid, hz, timeout=0.5)
+            except (CommandError, CommandTimeout) as exc:
+                self.event(f"the vehicle did not take the stream request for message {mid}: {exc}", "warning")
+        for mid in unused:
+            try:
+                self.mav.long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1, timeout=0.3, retries=0)
+            except (CommandError, CommandTimeout):
+                pass             # a stream the vehicle keeps sending is parsed and ignored: slower, not wrong
+
+    def _open_telemetry(self) -> None:
+        from gcs.telemetry.bus import CommandServer, TelemetryPublisher
+        from gcs.telemetry.session import open_session
+        cfg = self.config
+        self._session = open_session("peer", cfg.zenoh_connect, cfg.zenoh_listen)
+        self._telemetry = TelemetryPublisher(self._session, cfg.name)
+        from offboard.service_commands import command_handlers
+        self._commands_server = CommandServer(self._session, cfg.name, command_handlers(self))
+
+    def _start_loop(self) -> None:
+        # phase: put the grid `phase` after the arrival of the vehicle's ATTITUDE (docs/offboard-loop.md)
+        self._t_att = None
+        self._wait_for(lambda: self._t_att is not None, 2.0)
+        t0 = (self._t_att + self.config.phase) if self._t_att is not None else None
+        self.loop = FixedRateLoop(self.config.rate, self._step, name=f"offboard-{self.config.name}")
+        self.loop.start(t0=t0)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if self.loop is not None:
+            try:
+                self.loop.stop()
+            except RuntimeError as exc:
+                log.error("%s", exc)
+        for thing in (self._commands_server, self._telemetry):
+            if thing is not None:
+                try:
+                    thing.close()
+                except Exception:  # noqa: BLE001 - closing is best effort
+                    pass
+        if self._session is not None:
+            try:
+                self._session.close()
+            except Exception:  # noqa: BLE001
+                pass
+        if self.link is not None:
+            self.link.close()
+
+    def __enter__(self) -> OffboardService:
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
+
+    # --- link callbacks (reader thread) -----------------------------------------------------------------------------
+    def _on_state(self, msg) -> None:
+        now = time.monotonic()
+        with self._state_lock:
+            used = self.assembler.update(msg, now)
+        kind = msg.get_type()
+        if used and kind == "ATTITUDE":
+            self._t_att = now
+        if self.config.lockstep and used and kind == "ODOMETRY" and self.phase != "connecting":
+            self._lockstep_period(msg.time_usec)
+
+    def _link_event(self, ev: LinkEvent) -> None:
+        if self.sysid is not None and ev.sysid != self.sysid:
+            return
+        if ev.kind == "link-lost":
+            self.link_ok = False
+            self.event(f"link lost: {ev.detail}; the vehicle's own failsafe takes over (offboard loss after "
+                       "COM_OF_LOSS_T on PX4 and the sim, FS_GCS / guided timeout on ArduPilot)", "error")
+        elif ev.kind == "link-regained":
+            self.link_ok = True
+            self.event("link regained: the vehicle is heard again; check its mode before flying on", "warning")
+
+    def _lockstep_period(self, time_usec: int) -> None:
+        with self._lockstep_lock:
+            if time_usec == self._lockstep_vt:
+                return
+            self._lockstep_vt = time_usec
+            now = time.monotonic()
+            tick = LoopTick(self._lockstep_ticks, now, now, self.period)
+            self._lockstep_ticks += 1
+            self._step(tick)
+
+    def _wait_for(self, pred: Callable[[], bool], timeout: float, *, kick: bool = False) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if pred():
+                return True
+            if kick and self.adapter is not None:
+                self._send(self.adapter.hold(None, "lockstep start", warn=False)[0])
+            time.sleep(0.005)
+        return pred()
+
+    def _send(self, msgs) -> None:
+        for m in msgs:
+            self.link.send(m)
+
+    # --- the period -------------------------------------------------------------------------------------------------
+    def _step(self, tick: LoopTick) -> None:
+        t = tick.t
+        self.t, self.ticks = t, self.ticks + 1
+        now = time.monotonic()
+        with self._state_lock:
+            st = self.assembler.state(now, t=t)
+            stale = st is None or self.assembler.stale(now, self.watchdog.stale_after)
+            arrival = self.assembler.used_arrival
+        tick.mark("state")
+        while self._pending:
+            action = self._pending.popleft()
+            try:
+                action(t, st)
+            except Exception as exc:  # noqa: BLE001 - an action's bug is reported, the loop flies on
+                self.event(f"action failed: {type(exc).__name__}: {exc}", "error")
+        flying = self.phase in ("takeoff", "hover", "mission") and not self.failsafe
+        verdict = self.watchdog.check_state(t, stale, st) if flying else None
+        if verdict is not None and verdict.action == "failsafe":
+            self._fail_safe(verdict.reason)
+        plan = self.plan
+        if st is not None and (plan is None or self.phase in ("ground", "armed")):
+            plan = None
+        ref = plan.sample(t) if plan is not None else (
+            FlightPlan.hold(t, st.X[3:6], float(st.X[2])).sample(t) if st is not None else None)
+        cmd = None
+        if stale or ref is None:
+            msgs = self.adapter.hold(st, "state stale")[0]
+        elif self.failsafe:
+            msgs = self.adapter.hold(st, f"failsafe: {self.failsafe}")[0]
+        else:
+            cmd = self._control(t, st, ref)
+            tick.mark("controller")
+            msgs = self.adapter.setpoint(cmd, st, ref)
+            clipped = bool(getattr(self.adapter.report, "clipped", ()))
+            err = float(np.linalg.norm(st.X[3:6] - ref.pos))
+            v2 = self.watchdog.check_command(t, cmd, clipped, err) if flying else None
+            if v2 is not None and v2.action == "failsafe":
+                self._fail_safe(v2.reason)
+                msgs = self.adapter.hold(st, f"failsafe: {self.failsafe}")[0]
+        self._send(msgs)
+        tick.mark("send")
+        if arrival is not None:
+            tick.value("latency", time.monotonic() - arrival)
+        if plan is not None and self.phase in ("takeoff", "mission") and plan.done(t) and not self.failsafe:
+            self.phase = "hover"
+            self.event(f"{plan.kind} {plan.name} complete" if plan.kind == "mission" else "takeoff complete")
+        if self._ground_start and st is not None and self.origin is not None:
+            lifted = self.origin[2] - st.X[5] > LIFTOFF_HEIGHT
+            if lifted or self.config.ground_compensator == "hold":
+                self._reset_compensator()
+            self._ground_start = not lifted
+        if st is not None and ref is not None:
+            self._record(t, st, ref, cmd, plan)
+        tick.mark("telemetry")
+
+    def _reset_compensator(self) -> None:
+        """Start the compensator afresh at liftoff (ground_compensator="reset-at-liftoff"), or every period
+        until liftoff ("hold"). While the ground holds the vehicle, the measured accelerations are zero whatever
+        the inputs, so a compensator's estimate of the perturbation ((3.11)-(3.16), (4.4)-(4.8), (5.9)) is the
+        ground's reaction, which is gone the moment the vehicle lifts (docs/offboard-service.md, "Ground")."""
+        comp = getattr(self.controller, "compensator", None)
+        if comp is not None and getattr(comp, "name", "none") != "none":
+            comp.reset()
+
+    def _control(self, t: float, st: State, ref) -> Command:
+        cmd = self.controller.step(st, ref)
+        sw = self._switch
+        if sw is not None:
+            s = t - sw.t0
+            if s >= sw.length:
+                self._switch = None
+            else:
+                old = sw.old.step(st, ref)
+                w = quintic(s, 0.0, sw.length, 0.0, 1.0)[0] if sw.length > 0 else 1.0
+                cmd = _blend(old, cmd, w)
+        self.last_cmd = cmd
+        return cmd
+
+    def _record(self, t, st, ref, cmd, plan) -> None:
+        Xd = desired_vector(cmd, ref)
+        E = tracking_error(st.X, Xd)
+        in_mission = plan is not None and plan.in_mission(t) and self.phase in ("mission", "hover")
+        if in_mission:
+            self.rms.add(E)
+        self.last_state, self.last_ref, self.last_E = st, ref, E
+        if self.log is not None:
+            lg = self.log
+            lg.t.append(t)
+            lg.X.append(st.X.copy())
+            lg.Xd.append(Xd)
+            lg.u.append(np.asarray(cmd.u, float).copy() if cmd is not None else np.full(4, math.nan))
+            lg.in_mission.append(in_mission)
+        pub = self._telemetry
+        if pub is None:
+            return
+        try:
+            level = "torque" if self.adapter.level == "actuator" else (
+                "position" if self.adapter.level.startswith("hold") or self.adapter.level == "position"
+                else "attitude")
+            limits = list(getattr(self.adapter.report, "clipped", ()) or ())
+            if cmd is not None and bool(np.any(cmd.tilt_limited)):
+                limits.append("tilt")
+            comp = getattr(getattr(self.controller, "compensator", None), "name", "")
+            for topic, payload in period_payloads(
+                    t, st, ref, cmd, level=level, limits=limits, compensator="" if comp == "none" else comp, E=E,
+                    rms=self.rms.value(), mission=plan.name if plan is not None else "",
+                    time_source="sim" if self.config.lockstep else "wall"):
+                pub.publish(topic, payload)
+            self._publish_loop(t)
+            if t - self._last_status >= STATUS_PERIOD or self._status_changed():
+                self.publish_status()
+        except Exception as exc:  # noqa: BLE001 - telemetry never stops the loop
+            log.debug("telemetry failed: %s", exc)
+
+    def _publish_loop(self, t: float) -> None:
+        from gcs.telemetry.schemas import LoopMsg
+        loop = self.loop
+        if loop is None or loop.last_tick is None:
+            return
+        lt = loop.last_tick
+        prev = lt.marks
+        stages, start = {}, lt.start
+        for name, tm in prev:
+            stages[name] = tm - start
+            start = tm
+        jit = loop._jitter
+        recent = np.fromiter(list(jit)[-200:], float) if jit else np.zeros(0)
+        lat = [v for n, v in lt.values if n == "latency"]
+        self._telemetry.publish("loop", LoopMsg(
+            t=t, period=self.period, dt=self.period + (lt.jitter if lt else 0.0),
+            jitter=float(np.sqrt(np.mean(recent ** 2))) if recent.size else math.nan,
+            jitter_max=float(recent.max()) if recent.size else math.nan, missed=loop.missed,
+            iterations=loop.ticks, compute=(prev[-1][1] - lt.start) if prev else math.nan, stages=stages,
+            latency=lat[0] if lat else math.nan))
+
+    def _status_changed(self) -> bool:
+        key = (self.phase, self.failsafe, self.armed, self.mode, self.controller_name, self.link_ok)
+        if key != self._status_key:
+            self._status_key = key
+            return True
+        return False
+
+    def publish_status(self) -> None:
+        from gcs.telemetry.schemas import StatusMsg
+        if self._telemetry is None:
+            return
+        self._last_status = self.t
+        plan = self.plan
+        self._telemetry.publish("status", StatusMsg(
+            t=self.t, link="ok" if self.link_ok else "lost", armed=self.armed, mode=self.mode,
+            controller=self.controller_name, mission=plan.name if plan is not None and plan.kind == "mission" else "",
+            progress=plan.progress(self.t) if plan is not None and self.phase == "mission" else math.nan,
+            failsafe=self.failsafe, autopilot=self.autopilot.kind if self.autopilot else ""))
+
+    # --- vehicle status -----------------------------------------------------------------------------------------------
+    @property
+    def info(self):
+        return self.link.vehicles.get(self.sysid) if self.link is not None else None
+
+    @property
+    def armed(self) -> bool:
+        info = self.info
+        return bool(info and info.armed)
+
+    @property
+    def mode(self) -> str:
+        info = self.info
+        if info is None or self.autopilot is None:
+            return ""
+        return self.autopilot.mode_name(info.base_mode, info.custom_mode)
+
+    @property
+    def in_offboard(self) -> bool:
+        info = self.info
+        return bool(info and self.autopilot.in_mode(info.custom_mode, self.autopilot.offboard_mode))
+
+    @property
+    def airborne(self) -> bool:
+        st = self.last_state
+        if st is None or self.origin is None:
+            return False
+        return float(self.origin[2] - st.X[5]) > AIRBORNE_HEIGHT
+
+    def status(self) -> dict:
+        plan = self.plan
+        return {"phase": self.phase, "armed": self.armed, "mode": self.mode, "controller": self.controller_name,
+                "failsafe": self.failsafe, "link": "ok" if self.link_ok else "lost",
+                "mission": plan.name if plan is not None else "",
+                "progress": plan.progress(self.t) if plan is not None else math.nan, "t": self.t,
+                "rms": self.rms.value().tolist()}
+
+    # --- failsafe ----------------------------------------------------------------------------------------------------
+    def _fail_safe(self, reason: str) -> None:
+        if self.failsafe:
+            return
+        self.failsafe = reason
+        self.event(f"failsafe: {reason}; holding position and handing the vehicle to its "
+                   f"{self.autopilot.hold_name} mode", "error")
+        threading.Thread(target=self._hand_back, name="offboard-failsafe", daemon=True).start()
+
+    def _hand_back(self) -> None:
+        try:
+            self.mav.long(mavlink2.MAV_CMD_DO_SET_MODE, *map(float, self.autopilot.hold_mode), timeout=0.5,
+                          retries=2)
+        except (CommandError, CommandTimeout) as exc:
+            self.event(f"the vehicle did not take {self.autopilot.hold_name}: {exc}; it flies its own failsafe "
+                       "when our setpoints stop", "error")
+
+    # --- actions (any thread) -----------------------------------------------------------------------------------------
+    def _apply(self, action: Callable, timeout: float = 2.0) -> bool:
+        """Queue an action for the loop's next period and wait until it ran."""
+        done = threading.Event()
+
+        def run(t, st):
+            try:
+                action(t, st)
+            finally:
+                done.set()
+
+        self._pending.append(run)
+        if self.config.lockstep:
+            return done.wait(timeout)
+        return done.wait(timeout)
+
+    def arm(self, *, timeout: float = 120.0, retry: float = 1.0,
+            progress: Callable[[str], None] | None = None) -> tuple[bool, str]:
+        """Arm once the vehicle is ready, retrying on refusal with the vehicle's own reason until timeout."""
+        if self.armed:
+            return True, "already armed"
+        if self.failsafe and not self._clear_failsafe():
+            return False, f"failsafe active: {self.failsafe}"
+        end, last = time.monotonic() + timeout, ""
+        t0 = time.monotonic()
+        while True:
+            st = self.last_state
+            if st is not None:
+                self.origin = st.X[3:6].copy()
+                self.watchdog.set_origin(self.origin)
+            try:
+                self.mav.arm(timeout=1.0, retries=1)
+                if self._wait_for(lambda: self.armed, 2.0):
+                    self.phase = "armed"
+                    self.event("armed")
+                    return True, "armed"
+                last = "the vehicle accepted arming but does not report armed"
+            except CommandError as exc:
+                last = str(exc)
+            except CommandTimeout as exc:
+                last = str(exc)
+            if time.monotonic() + retry > end:
+                return False, f"not ready to arm after {timeout:g} s: {last}"
+            msg = f"waiting for the vehicle to be ready to arm ({time.monotonic() - t0:.0f} s): {last}"
+            (progress or (lambda m: self.event(m, "warning")))(msg)
+            time.sleep(retry)
+
+    def disarm(self, force: bool = False) -> tuple[bool, str]:
+        if self.airborne and not force:
+            return False, "in the air: land first, or disarm with force (the vehicle falls)"
+        try:
+            self.mav.disarm(force=force, timeout=1.0, retries=2)
+        except (CommandError, CommandTimeout) as exc:
+            return False, str(exc)
+        self._after_disarm()
+        return True, "disarmed"
+
+    def _after_disarm(self) -> None:
+        self.phase = "ground"
+        self.plan = None
+        self.failsafe = ""
+        self.watchdog.reset()
+        self.event("disarmed")
+
+    def _clear_failsafe(self) -> bool:
+        if not self.failsafe:
+            return True
+        if self.assembler.stale(time.monotonic(), self.watchdog.stale_after):
+            return False
+        self.event(f"failsafe cleared by the operator (was: {self.failsafe})", "warning")
+        self.failsafe = ""
+        self.watchdog.reset()
+        return True
+
+    def _ensure_offboard(self, timeout: float = 3.0) -> tuple[bool, str]:
+        if self.in_offboard:
+            return True, self.autopilot.offboard_name
+        try:
+            self.mav.long(mavlink2.MAV_CMD_DO_SET_MODE, *map(float, self.autopilot.offboard_mode), timeout=1.0,
+                          retries=2)
+        except (CommandError, CommandTimeout) as exc:
+            return False, f"the vehicle refused {self.autopilot.offboard_name}: {exc}"
+        if not self._wait_for(lambda: self.in_offboard, timeout):
+            return False, f"the vehicle accepted {self.autopilot.offboard_name} but does not report it"
+        self.event(f"{self.autopilot.offboard_name}: flying {self.controller_name}")
+        return True, self.autopilot.offboard_name
+
+    def _start_plan(self, make_plan: Callable[[float, State], FlightPlan], phase: str, reset: bool) -> tuple[bool, str]:
+        """Apply a plan in the loop (resetting the controller when starting from the ground), then offboard."""
+        if not self.armed:
+            return False, "not armed: arm first"
+        if self.failsafe and not self._clear_failsafe():
+            return False, f"failsafe active: {self.failsafe}"
+        err: list = []
+
+        def action(t, st):
+            if st is None:
+                err.append("no state from the vehicle")
+                return
+            plan = make_plan(t, st)
+            if self.watchdog.fence is not None:
+                why = self.watchdog.fence.check_points(plan.points())
+                if why:
+                    err.append(f"refused: {why}")
+                    return
+            if reset:
+                self.controller.reset(st)
+                self._switch = None
+                self.watchdog.reset()
+            self.rms.reset()
+            self.plan_vehicle_time = self._vehicle_time()
+            self._ground_start = reset and self.config.liftoff_reset
+            self.plan = plan
+            self.phase = phase
+
+        if not self._apply(action):
+            return False, "the offboard loop did not take the plan (is it running?)"
+        if err:
+            return False, err[0]
+        ok, why = self._ensure_offboard()
+        if not ok:
+            self.phase = "armed" if not self.airborne else "hover"
+            return False, why
+        return True, why
+
+    def _vehicle_time(self) -> float:
+        """The vehicle's own clock (s) at the newest state message: simulated time in lockstep."""
+        if self.config.lockstep and self._lockstep_vt >= 0:
+            return self._lockstep_vt * 1e-6
+        src = [s for s in self.assembler.sources.values() if s is not None]
+        return max(s.vehicle_time for s in src) if src else math.nan
+
+    def takeoff(self, altitude: float | None = None) -> tuple[bool, str]:
+        alt = float(self.config.takeoff_altitude if altitude is None else altitude)
+        if self.airborne:
+            return False, "already in the air"
+        ok, why = self._start_plan(lambda t, st: FlightPlan.takeoff(t, st.X[3:6], alt, float(st.X[2])), "takeoff",
+                                   reset=True)
+        if ok:
+            self.event(f"taking off to {alt:g} m")
+        return ok, (f"taking off to {alt:g} m" if ok else why)
+
+    def start_mission(self, mission, *, duration: float | None = None) -> tuple[bool, str]:
+        try:
+            ref = load_mission(mission)
+        except ConfigError as exc:
+            return False, str(exc)
+        airborne = self.airborne
+        origin = self.origin if self.origin is not None else (
+            self.last_state.X[3:6].copy() if self.last_state is not None else np.zeros(3))
+
+        def make(t, st):
+            return FlightPlan.mission(t, ref, origin, st.X[3:6], airborne=airborne, duration=duration,
+                                      end_hold=self.config.end_hold)
+
+        ok, why = self._start_plan(make, "mission", reset=not airborne)
+        name = getattr(ref, "name", str(mission))
+        if ok:
+            self.event(f"mission {name} started ({'from the air' if airborne else 'from the ground'})")
+            return True, f"mission {name} started"
+        return False, why
+
+    def abort_mission(self) -> tuple[bool, str]:
+        if self.phase != "mission":
+            return False, "no mission is running"
+
+        def action(t, st):
+            pos = st.X[3:6] if st is not None else self.last_ref.pos
+            self.plan = FlightPlan.hold(t, pos, float(st.X[2]) if st is not None else 0.0)
+            self.phase = "hover"
+
+        self._apply(action)
+        self.event("mission aborted: holding position", "warning")
+        return True, "mission aborted: holding position"
+
+    def land(self) -> tuple[bool, str]:
+        try:
+            self.mav.land(timeout=1.0, retries=2)
+        except (CommandError, CommandTimeout) as exc:
+            return False, f"the vehicle refused to land: {exc}"
+        self.phase = "landing"
+        self.event("landing (the autopilot's own land mode)")
+        return True, "landing"
+
+    def set_controller(self, name: str) -> tuple[bool, str]:
+        if name == self.controller_name:
+            return True, f"already flying {name}"
+        try:
+            new = self._build_controller(name)
+        except ConfigError as exc:
+            return False, str(exc)
+        length = self.config.switch_blend
+
+        def action(t, st):
+            old = self.controller
+            if st is not None:
+                new.reset(st)
+            self.controller, self.controller_name = new, name
+            if length > 0 and self.phase in ("takeoff", "hover", "mission"):
+                self._switch = _Switch(old, t, length)
+
+        if not self._apply(action):
+            return False, "the offboard loop did not take the new controller"
+        self.event(f"controller switched to {name} (blended over {length:g} s)")
+        return True, f"flying {name}"
+
+    def set_perturbation(self, name: str, params: dict | None = None, *, clear: bool = False) -> tuple[bool, str]:
+        if self.autopilot is None or self.autopilot.kind != "sim":
+            return False, "perturbations can be set on the built-in simulated vehicle only"
+        try:
+            values = clear_params(name or None) if clear else perturbation_params(name, params)
+        except PerturbationError as exc:
+            return False, str(exc)
+        try:
+            for pname, v in values.items():
+                self.paramc.set(pname, v)
+        except ParamError as exc:
+            return False, f"the vehicle refused {name}: {exc}"
+        text = (f"perturbation {name or 'all'} cleared" if clear else
+                f"perturbation {name} set: " + ", ".join(f"{k}={v:g}" for k, v in values.items()))
+        self.event(text)
+        return True, text
+
+    # --- waiting ------------------------------------------------------------------------------------------------------
+    def wait_service_time(self, seconds: float, timeout: float | None = None) -> bool:
+        """Wait until the loop's time has advanced `seconds` (simulated time in lockstep)."""
+        t_end = self.t + seconds
+        return self._wait_for(lambda: self.t >= t_end, timeout if timeout is not None else seconds * 5 + 5)
+
+    def wait_plan_done(self, timeout: float, progress: Callable[[float], None] | None = None) -> str:
+        """Until the plan is done ('done'), a failsafe ('failsafe: ...'), link loss or the timeout."""
+        end = time.monotonic() + timeout
+        last = -1.0
+        while time.monotonic() < end:
+            if self.failsafe:
+                return f"failsafe: {self.failsafe}"
+            plan = self.plan
+            if plan is not None and self.phase == "hover":
+                return "done"
+            if progress is not None and plan is not None and self.t - last >= 1.0:
+                last = self.t
+                progress(plan.progress(self.t))
+            if self.loop is not None and self.loop.error is not None:
+                return f"loop failed: {self.loop.error!r}"
+            time.sleep(0.01)
+        return "timeout"
+
+    def wait_disarmed(self, timeout: float) -> bool:
+        ok = self._wait_for(lambda: not self.armed, timeout, kick=False)
+        if ok and self.phase != "ground":
+            self._after_disarm()
+        return ok

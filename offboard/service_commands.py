@@ -1,0 +1,45 @@
+"""The service's zenoh command handlers: quad/<vehicle>/cmd/<name> -> an OffboardService action -> cmd.reply.
+
+Each handler starts its action and returns promptly (the CommandServer runs them one at a time); the reply's
+`ok` is false with the vehicle's or the service's reason when the action is refused. Arming is one attempt
+here (the CLI retries until the vehicle is ready; an operator clicks again).
+"""
+
+from __future__ import annotations
+
+from gcs.telemetry.schemas import CommandReply
+
+
+def _reply(result: tuple[bool, str], **data) -> CommandReply:
+    ok, message = result
+    return CommandReply(ok=bool(ok), message=message, data=data)
+
+
+def command_handlers(svc) -> dict:
+    def arm(req):
+        return _reply(svc.arm(timeout=0.0))
+
+    def disarm(req):
+        return _reply(svc.disarm(force=req.force))
+
+    def takeoff(req):
+        return _reply(svc.takeoff(req.altitude))
+
+    def land(req):
+        return _reply(svc.land())
+
+    def mission(req):
+        if req.action == "abort":
+            return _reply(svc.abort_mission())
+        return _reply(svc.start_mission(req.name))
+
+    def controller(req):
+        return _reply(svc.set_controller(req.name), controller=svc.controller_name)
+
+    def perturbation(req):
+        if req.action == "clear":
+            return _reply(svc.set_perturbation(req.name, clear=True))
+        return _reply(svc.set_perturbation(req.name, dict(req.params)))
+
+    return {"arm": arm, "disarm": disarm, "takeoff": takeoff, "land": land, "mission": mission,
+            "controller": controller, "perturbation": perturbation}

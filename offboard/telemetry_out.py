@@ -1,0 +1,96 @@
+"""The loop's view of one period as the zenoh telemetry schemas (gcs/telemetry/schemas.py, docs/telemetry.md).
+
+    rms = RunningRms()                          # per-channel RMS of E since the mission started
+    msgs = period_payloads(t, state, ref, cmd, level=..., limits=..., compensator=..., rms=rms)
+    for topic, payload in msgs: publisher.publish(topic, payload)
+
+Pure conversions: nothing here talks to zenoh or to the vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from gcs.telemetry.schemas import CompensatorMsg, ControlMsg, ErrorsMsg, ReferenceMsg, StateMsg
+
+NAN6 = [math.nan] * 6
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def tracking_error(X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
+    """E = X - X_d with the yaw error wrapped to [-pi, pi) (docs/telemetry.md, errors)."""
+    E = np.asarray(X, float) - np.asarray(Xd, float)
+    E[2] = wrap_pi(float(E[2]))
+    return E
+
+
+class RunningRms:
+    """RMS of E per channel over the samples added since reset (the errors topic's rms, rms_window = 0)."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.n = 0
+        self.sq = np.zeros(6)
+
+    def add(self, E: np.ndarray) -> None:
+        if np.all(np.isfinite(E)):
+            self.sq += np.square(E)
+            self.n += 1
+
+    def value(self) -> np.ndarray:
+        return np.sqrt(self.sq / self.n) if self.n else np.full(6, math.nan)
+
+
+def desired_vector(cmd, ref) -> np.ndarray:
+    """X_d = [phi_d, theta_d, psi_d, x_d, y_d, z_d]: the outer loop's raw angles (3.6) where the stack gives
+    them (judged as the offline reproduction judges them), else the commanded attitude; yaw from the reference."""
+    Xd = np.empty(6)
+    att = np.asarray(cmd.attitude, float) if cmd is not None else np.full(3, math.nan)
+    Xd[0:3] = att
+    raw = cmd.signals.get("attitude_raw") if cmd is not None else None
+    if raw is not None:
+        Xd[0:2] = np.asarray(raw, float)[0:2]
+    Xd[2] = float(ref.yaw)
+    Xd[3:6] = ref.pos
+    return Xd
+
+
+def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str], compensator: str,
+                    E: np.ndarray, rms: np.ndarray, mission: str = "", time_source: str = "wall") -> list:
+    """[(topic, payload)] for state, reference, control, compensator and errors of one period."""
+    out = [("state", StateMsg(t=t, X=state.X.tolist(), Xdot=state.Xdot.tolist(), time_source=time_source))]
+    sig = cmd.signals if cmd is not None else {}
+    xd_dot = sig.get("Xd_dot")
+    xd_ddot = sig.get("Xd_ddot")
+    Xd = desired_vector(cmd, ref)
+    vel6 = np.concatenate([np.asarray(xd_dot, float)[0:3] if xd_dot is not None else [0.0, 0.0, ref.yaw_rate],
+                           ref.vel])
+    acc6 = np.concatenate([np.asarray(xd_ddot, float)[0:3] if xd_ddot is not None else [0.0, 0.0, ref.yaw_acc],
+                           ref.acc])
+    out.append(("reference", ReferenceMsg(t=t, Xd=Xd.tolist(), Xd_dot=vel6.tolist(), Xd_ddot=acc6.tolist(),
+                                          mission=mission)))
+    if cmd is not None:
+        out.append(("control", ControlMsg(
+            t=t, U=np.asarray(cmd.U, float).tolist(), u=np.asarray(cmd.u, float).tolist(),
+            omega=np.asarray(cmd.omega, float).tolist(), saturated=[bool(s) for s in np.asarray(cmd.saturated)],
+            attitude_d=np.asarray(cmd.attitude, float).tolist(), level=level, limits=list(limits))))
+        loops = {k[5:]: np.asarray(v, float).tolist() for k, v in sig.items() if k.startswith("comp.")}
+        total = loops.pop("total", None)
+        if total is None:
+            gh = sig.get("gamma_hat")
+            total = np.asarray(gh, float).tolist() if gh is not None else [0.0] * 6
+        out.append(("compensator", CompensatorMsg(t=t, name=compensator, total=total, loops=loops)))
+        S = sig.get("S")
+        s_list = np.asarray(S, float).tolist() if S is not None else NAN6
+    else:
+        s_list = NAN6
+    out.append(("errors", ErrorsMsg(t=t, E=np.asarray(E, float).tolist(), S=s_list,
+                                    rms=np.asarray(rms, float).tolist(), rms_window=0.0)))
+    return out

@@ -1,0 +1,241 @@
+"""The offboard service end to end over real MAVLink on loopback against `quadstation sim` (a separate process):
+clear errors for bad input, the real-time torque-level flight with an in-flight controller switch, a perturbation
+set over zenoh and telemetry received over zenoh, the attitude-level flight, link loss, and the vehicle's own
+failsafe when the service dies. The per-stack lockstep flights are in tests/test_offboard_trials.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sim_peer import Client, wait_text
+
+from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
+from gcs.telemetry.session import open_session
+from offboard.flight import fly_mission
+from offboard.service import ConfigError, OffboardService, ServiceConfig
+from offboard.service_cli import offboard_main, trial_main
+from sim_bridge.process import SimProcess, free_udp_port, quadstation_command, terminate
+
+
+def start_sim(tmp_path: Path, *extra: str, gcs_port: int | None = None, tag: str = "sim") -> tuple[SimProcess, int]:
+    port = free_udp_port()
+    args = ["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
+            "--gcs-port", str(gcs_port) if gcs_port else "none", *extra]
+    return SimProcess(args, tmp_path, limit_s=300.0, tag=tag), port
+
+
+# --- bad input: clear errors, non-zero exits ----------------------------------------------------------------------
+def test_bad_config_unknown_controller_and_malformed_mission_exit_2(tmp_path, capsys):
+    url = f"udpin://127.0.0.1:{free_udp_port()}"
+    assert offboard_main(["--connect", url, "--controller", "nope", "--mission", "circle"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown controller 'nope'" in err and "hpc-erlsm" in err
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"waypoints": [[0, 0, -1], ')
+    assert offboard_main(["--connect", url, "--mission", str(bad)]) == 2
+    assert "not valid JSON" in capsys.readouterr().err
+    badyaml = tmp_path / "bad.yaml"
+    badyaml.write_text("waypoints: [[0, 0, -1]\n  - oops")
+    assert offboard_main(["--connect", url, "--mission", str(badyaml)]) == 2
+    assert "bad.yaml" in capsys.readouterr().err
+    assert offboard_main(["--connect", url, "--mission", "no-such-mission"]) == 2
+    assert "no-such-mission" in capsys.readouterr().err
+    veh = tmp_path / "v.toml"
+    veh.write_text("mass = -1\n")
+    assert offboard_main(["--connect", url, "--vehicle", str(veh), "--mission", "circle"]) == 2
+    assert "v.toml" in capsys.readouterr().err
+    assert offboard_main(["--connect", url, "--rate", "5000", "--mission", "circle"]) == 2
+    assert "--rate must lie in 1..1000 Hz" in capsys.readouterr().err
+    assert offboard_main(["--connect", "bogus://x", "--mission", "circle"]) == 2
+    assert "--connect bogus://x" in capsys.readouterr().err
+    assert trial_main(["--perturbation", "sine:frac=abc"]) == 2
+    assert "not a number" in capsys.readouterr().err
+    assert trial_main(["--perturbation", "sine:frac=7"]) == 2
+    assert "outside 0..1" in capsys.readouterr().err
+    with pytest.raises(ConfigError, match="unknown controller"):
+        OffboardService(ServiceConfig(controller="smc2"))
+
+
+def test_no_vehicle_is_a_clear_failure_exit_1(capsys):
+    url = f"udpin://127.0.0.1:{free_udp_port()}"
+    t0 = time.monotonic()
+    assert offboard_main(["--connect", url, "--mission", "circle", "--vehicle-timeout", "0.5", "--no-telemetry"]) == 1
+    assert time.monotonic() - t0 < 5.0
+    assert "no vehicle heard on" in capsys.readouterr().err
+
+
+# --- real time, torque level, with a controller switch, a perturbation and zenoh telemetry ------------------------
+def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
+    sim, port = start_sim(tmp_path)
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", name="rt1", keep_log=True,
+                        zenoh_listen=endpoint)
+    svc = OffboardService(cfg)
+    session = None
+    try:
+        svc.start()
+        session = open_session("peer", connect=endpoint)
+        got: dict[str, int] = {}
+        errors_rms: list = []
+
+        def on_sample(key, payload):
+            topic = key.split("/")[2]
+            got[topic] = got.get(topic, 0) + 1
+            if topic == "errors":
+                errors_rms.append(payload.rms)
+
+        sub = TelemetrySubscriber(session, "quad/rt1/*", on_sample)
+        client = CommandClient(session, "rt1", timeout=5.0)
+        result: dict = {}
+        flight = threading.Thread(target=lambda: result.update(r=fly_mission(svc, "circle", duration=14.0,
+                                                                             say=lambda m: None)))
+        flight.start()
+        # at t ~ 8 s of the mission (circling): switch the controller over zenoh, then the thesis sine on
+        end = time.monotonic() + 30
+        while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.55) and time.monotonic() < end:
+            time.sleep(0.05)
+        t_switch = svc.t
+        reply = client.call("controller", {"name": "tluc-erlsm"})
+        assert reply.ok, reply.message
+        assert svc.controller_name == "tluc-erlsm"
+        bad = client.call("controller", {"name": "nope"})
+        assert not bad.ok and "unknown controller" in bad.message
+        reply = client.call("perturbation", {"name": "sine", "params": {"frac": 0.02, "hz": 1.0}})
+        assert reply.ok, reply.message
+        assert svc.paramc.get("SIM_SINE_FRAC", refresh=True) == pytest.approx(0.02)
+        flight.join(60)
+        assert not flight.is_alive()
+        r = result["r"]
+        assert r.completed, r.reason
+        assert not svc.armed
+        stats = svc.loop.stats()
+        sub.close()
+    finally:
+        if session is not None:
+            session.close()
+        svc.close()
+        sim.stop()
+    # the circle flown over MAVLink in real time, measured sub-cm; bounds are loose against float32, jitter and
+    # the switch (docs/offboard-service.md)
+    assert np.all(r.rms[3:6] < 0.02), r.rms
+    assert stats["missed_fraction"] <= 0.01
+    # telemetry over zenoh: every topic at ~200 Hz while flying, and the errors' running RMS reached the subscriber
+    assert got.get("state", 0) > 200 * 10 and got.get("errors", 0) > 200 * 10, got
+    for topic in ("reference", "control", "compensator", "loop", "status", "events"):
+        assert got.get(topic, 0) > 0, topic
+    assert any(np.all(np.isfinite(x[3:6])) for x in errors_rms)
+    # bumpless switch: the largest period-to-period change of u in the 0.5 s after the switch is of the order of
+    # the normal ones before it (not a jump to another operating point)
+    lg = svc.log.arrays()
+    du = np.abs(np.diff(lg["u"], axis=0)).max(axis=1)
+    t = lg["t"][1:]
+    before = du[(t > t_switch - 2.0) & (t < t_switch)]
+    after = du[(t >= t_switch) & (t < t_switch + 0.5)]
+    print(f"\nreal-time circle: RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} z {r.rms[5]:.4f} m; loop "
+          f"{stats['achieved_hz']:.1f} Hz, jitter p99 {stats['jitter_ms']['p99']:.3f} ms, missed "
+          f"{stats['missed_deadlines']}; |du| max before switch {before.max():.4f}, after {after.max():.4f}; "
+          f"telemetry {got}")
+    assert after.max() <= 3.0 * before.max() + 0.02
+
+
+def test_real_time_attitude_level_circle(tmp_path):
+    sim, port = start_sim(tmp_path)
+    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", level="attitude", telemetry=False)
+    svc = OffboardService(cfg)
+    try:
+        svc.start()
+        assert svc.level == "attitude"
+        r = fly_mission(svc, "circle", duration=12.0, say=lambda m: None)
+        stats = svc.loop.stats()
+    finally:
+        svc.close()
+        sim.stop()
+    print(f"\nattitude-level circle (erlsm): RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} z {r.rms[5]:.4f} m, missed "
+          f"{stats['missed_deadlines']}")
+    assert r.completed, r.reason
+    assert np.all(r.rms[3:6] < 0.05), r.rms
+
+
+# --- link loss and service loss -----------------------------------------------------------------------------------
+def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
+    sim, port = start_sim(tmp_path)
+    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", telemetry=False, link_timeout=1.5)
+    events: list = []
+    svc = OffboardService(cfg, on_event=lambda lv, m: events.append((lv, m)))
+    try:
+        svc.start()
+        assert svc.wait_service_time(1.2)
+        assert svc.arm(timeout=5)[0]
+        ok, why = svc.takeoff(1.0)
+        assert ok, why
+        assert svc.wait_plan_done(20) == "done"
+        sim.proc.send_signal(signal.SIGKILL)            # the vehicle's link dies with it
+        t_kill = time.monotonic()
+        end = t_kill + 6.0
+        while time.monotonic() < end and not (svc.failsafe and not svc.link_ok):
+            time.sleep(0.05)
+        lost_after = time.monotonic() - t_kill
+    finally:
+        svc.close()
+        sim.stop()
+    texts = [m for _, m in events]
+    assert not svc.link_ok and any(m.startswith("link lost") and "own failsafe" in m for m in texts), texts
+    assert "state stale" in svc.failsafe
+    assert lost_after < 4.0
+
+
+def test_stopping_the_service_makes_the_vehicle_fail_safe(tmp_path):
+    gcs = Client()
+    sim, port = start_sim(tmp_path, gcs_port=gcs.port, tag="sim-failsafe")
+    out = (tmp_path / "svc.out").open("w")
+    proc = subprocess.Popen([*quadstation_command(), "offboard", "--connect", f"udpin://127.0.0.1:{port}",
+                             "--controller", "erlsm", "--mission", "hover", "--no-telemetry"],
+                            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        assert gcs.wait("HEARTBEAT", timeout=10) is not None
+        end = time.monotonic() + 40
+        while time.monotonic() < end and "mission hover started" not in (tmp_path / "svc.out").read_text():
+            time.sleep(0.1)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGKILL)
+        text = wait_text(gcs, "offboard setpoints lost", timeout=5.0)
+    finally:
+        if proc.poll() is None:
+            terminate(proc)
+        out.close()
+        sim.stop()
+        gcs.close()
+    assert text is not None, (tmp_path / "svc.out").read_text()[-2000:]
+
+
+def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
+    sim, port = start_sim(tmp_path, tag="sim-sigterm")
+    res = tmp_path / "res.json"
+    out = (tmp_path / "svc.out").open("w")
+    proc = subprocess.Popen([*quadstation_command(), "offboard", "--connect", f"udpin://127.0.0.1:{port}",
+                             "--controller", "erlsm", "--mission", "hover", "--no-telemetry", "--json", str(res)],
+                            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        end = time.monotonic() + 40
+        while time.monotonic() < end and "mission hover started" not in (tmp_path / "svc.out").read_text():
+            time.sleep(0.1)
+        time.sleep(4.0)                                  # in the air
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            terminate(proc)
+        out.close()
+        sim.stop()
+    log = (tmp_path / "svc.out").read_text()
+    assert rc == 143, log[-2000:]
+    assert "landing the vehicle before exiting" in log and "disarmed" in log, log[-2000:]
+    assert not res.exists() or not json.loads(res.read_text())["completed"]
