@@ -97,9 +97,10 @@ class ServiceConfig:
     zenoh_connect: str | None = None
     zenoh_listen: str | None = None
     keep_log: bool = False                 # keep every period (trials); otherwise running RMS only
+    loop_window: int = 4000                # periods the loop's percentiles are taken over
     link_timeout: float = 3.0              # s without HEARTBEAT -> link lost
     liftoff_reset: bool = True             # treat the compensators at liftoff (OffboardService._reset_compensator)
-    ground_compensator: str = "reset-at-liftoff"   # or "hold": kept at zero on the ground until liftoff
+    ground_compensator: str = "auto"       # "reset-at-liftoff", "hold" (zero until liftoff), auto (_ground_mode)
 
     def validate(self) -> None:
         try:
@@ -114,8 +115,8 @@ class ServiceConfig:
             raise ConfigError(f"unknown controller {self.controller!r}; known: {', '.join(available())}")
         if not (0.0 <= self.phase < 1.0 / rate):
             raise ConfigError(f"phase must lie in [0, period) (got {self.phase!r})")
-        if self.ground_compensator not in ("reset-at-liftoff", "hold"):
-            raise ConfigError("ground_compensator must be 'reset-at-liftoff' or 'hold'")
+        if self.ground_compensator not in ("auto", "reset-at-liftoff", "hold"):
+            raise ConfigError("ground_compensator must be 'auto', 'reset-at-liftoff' or 'hold'")
         if not (math.isfinite(self.switch_blend) and self.switch_blend >= 0):
             raise ConfigError("switch_blend must be >= 0 s")
 
@@ -367,7 +368,8 @@ class OffboardService:
         self._t_att = None
         self._wait_for(lambda: self._t_att is not None, 2.0)
         t0 = (self._t_att + self.config.phase) if self._t_att is not None else None
-        self.loop = FixedRateLoop(self.config.rate, self._step, name=f"offboard-{self.config.name}")
+        self.loop = FixedRateLoop(self.config.rate, self._step, name=f"offboard-{self.config.name}",
+                                  window=self.config.loop_window)
         self.loop.start(t0=t0)
 
     def close(self) -> None:
@@ -476,6 +478,12 @@ class OffboardService:
         elif self.failsafe:
             msgs = self.adapter.hold(st, f"failsafe: {self.failsafe}")[0]
         else:
+            if self._ground_start and self.origin is not None:
+                # before the step, so that its estimate comes from a fresh compensator (see _reset_compensator)
+                lifted = self.origin[2] - st.X[5] > LIFTOFF_HEIGHT
+                if lifted or self._ground_mode() == "hold":
+                    self._reset_compensator()
+                self._ground_start = not lifted
             cmd = self._control(t, st, ref)
             tick.mark("controller")
             msgs = self.adapter.setpoint(cmd, st, ref)
@@ -492,14 +500,20 @@ class OffboardService:
         if plan is not None and self.phase in ("takeoff", "mission") and plan.done(t) and not self.failsafe:
             self.phase = "hover"
             self.event(f"{plan.kind} {plan.name} complete" if plan.kind == "mission" else "takeoff complete")
-        if self._ground_start and st is not None and self.origin is not None:
-            lifted = self.origin[2] - st.X[5] > LIFTOFF_HEIGHT
-            if lifted or self.config.ground_compensator == "hold":
-                self._reset_compensator()
-            self._ground_start = not lifted
         if st is not None and ref is not None:
             self._record(t, st, ref, cmd, plan)
         tick.mark("telemetry")
+
+    def _ground_mode(self) -> str:
+        """auto: "hold" for TLUC, "reset-at-liftoff" for the others, as measured in lockstep trials on the circle
+        from the ground (docs/offboard-service.md, "Ground"): TLUC's estimate on the ground bang-bangs the
+        torques at their limit, the mixer then cuts the collective and the vehicle never lifts; HPC held at zero
+        on the ground flew the thesis sine 0.18 m off in y, against 0.5 mm when it runs on the ground too."""
+        mode = self.config.ground_compensator
+        if mode != "auto":
+            return mode
+        comp = getattr(self.controller, "compensator", None)
+        return "hold" if getattr(comp, "name", "none") != "none" else "reset-at-liftoff"
 
     def _reset_compensator(self) -> None:
         """Start the compensator afresh at liftoff (ground_compensator="reset-at-liftoff"), or every period
@@ -742,11 +756,18 @@ class OffboardService:
         return True, self.autopilot.offboard_name
 
     def _start_plan(self, make_plan: Callable[[float, State], FlightPlan], phase: str, reset: bool) -> tuple[bool, str]:
-        """Apply a plan in the loop (resetting the controller when starting from the ground), then offboard."""
+        """Offboard first (the loop keeps flying the controller on a hold of the current position meanwhile),
+        then the plan, applied in the loop's next period (resetting the controller when starting from the
+        ground). In this order the plan's first period is flown: the mode change takes a HEARTBEAT to confirm,
+        up to a second, and a climb reference started before it would leave the vehicle on the ground with the
+        controller winding up against it."""
         if not self.armed:
             return False, "not armed: arm first"
         if self.failsafe and not self._clear_failsafe():
             return False, f"failsafe active: {self.failsafe}"
+        ok, why = self._ensure_offboard()
+        if not ok:
+            return False, why
         err: list = []
 
         def action(t, st):
@@ -773,10 +794,6 @@ class OffboardService:
             return False, "the offboard loop did not take the plan (is it running?)"
         if err:
             return False, err[0]
-        ok, why = self._ensure_offboard()
-        if not ok:
-            self.phase = "armed" if not self.airborne else "hover"
-            return False, why
         return True, why
 
     def _vehicle_time(self) -> float:

@@ -16,9 +16,18 @@ from sim_bridge.simulate import simulate
 # They are loose on purpose: they catch a stack that does not fly, not a small regression in accuracy.
 BOUND = 0.05
 # The chapter-5 stacks carry the gains printed for the 1.83 kg quadrotor (C = 30 on every channel, small K);
-# on the Rolling Spider they are off-design: the yaw and altitude errors reach decimetres (measured z RMS
-# 0.24 m, psi 0.22 rad on this circle). They fly, within this looser bound; see docs/notes/ch5.md.
-STACK_BOUND = {"flsmc-tde": 0.3, "flsmc-tde-soed": 0.3}
+# on the Rolling Spider they are off-design: the yaw and altitude errors reach decimetres. They fly, x and y
+# within BOUND, z within this looser bound; see docs/notes/ch5.md.
+# The bound is measured, because the unperturbed flight is a knife-edge: it starts at an exact hover on the
+# reference (S = 0 on every channel), the first steps' rounding residues of the plant's mixer (CPU-dependent:
+# OpenBLAS picks its kernel, with or without FMA, by CPU) pick the Sign law's reaching directions, and z lands
+# on one of a few branches. Measured z RMS on the 12 s circle (x and y <= 0.018 m in every flight):
+#   flsmc-tde-soed  0.004-0.263 m (median 0.056) over 100 starts perturbed by 1e-12, the same range over 30 by
+#                   1e-9; the exact start 0.365 m on an AMD EPYC, 0.058 m there with OPENBLAS_CORETYPE=Sandybridge,
+#                   below 0.3 m on CI (an earlier note: 0.24 m)
+#   flsmc-tde       0.003-0.199 m (median 0.016) over 100 perturbed starts; the exact start 0.284 m / 0.191 m
+# 0.5 m is 1.4x the worst of these ~230 flights, and still fails a stack that does not fly (metres, or diverged).
+STACK_BOUND = {"flsmc-tde": 0.5, "flsmc-tde-soed": 0.5}
 
 
 def test_every_thesis_stack_is_registered():
@@ -35,7 +44,7 @@ def test_stack_tracks_the_circle(name):
     log = simulate(make_controller(name), Circle(), 12.0)
     assert log.ok, f"{name} diverged at {log.diverged_at}: {log.diverged}"
     rms = log.rms()
-    assert max(rms["x"], rms["y"], rms["z"]) < STACK_BOUND.get(name, BOUND), rms
+    assert max(rms["x"], rms["y"]) < BOUND and rms["z"] < STACK_BOUND.get(name, BOUND), rms
 
 
 # Motion-capture-grade measurement noise. The time-delay compensators difference measured rates, which
@@ -45,6 +54,9 @@ MOCAP_NOISE = SensorNoise(angle=math.radians(0.05), rate=math.radians(0.2), posi
 NOISE_OPTIONS = {"hpc-erlsm": {"filter_hz": 10.0, "channels": (1, 1, 1, 0, 0, 1)},
                  "hpc-smc": {"filter_hz": 10.0, "channels": (1, 1, 1, 0, 0, 1)},
                  "tluc-erlsm": {"filter_hz": 10.0, "channels": (1, 1, 1, 0, 0, 1)}}
+# With noise the chapter-5 stacks start off the knife-edge (the first noisy sample breaks S = 0): measured 0.007 m
+# for both, the same to 4 digits over 10-20 starts perturbed by 1e-12. Their bound stays 0.6 m, as before.
+NOISY_BOUND = {"flsmc-tde": 0.6, "flsmc-tde-soed": 0.6}
 
 
 @pytest.mark.parametrize("name", STACK_NAMES)
@@ -53,7 +65,7 @@ def test_stack_tracks_the_circle_with_sensor_noise(name):
     log = simulate(c, Circle(), 12.0, perturbations=[MOCAP_NOISE], seed=4)
     assert log.ok, f"{name} diverged at {log.diverged_at}: {log.diverged}"
     rms = log.rms()
-    assert max(rms["x"], rms["y"], rms["z"]) < 2 * STACK_BOUND.get(name, BOUND), rms
+    assert max(rms["x"], rms["y"], rms["z"]) < NOISY_BOUND.get(name, 2 * BOUND), rms
 
 
 @pytest.mark.parametrize("name", STACK_NAMES)

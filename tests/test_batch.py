@@ -80,17 +80,53 @@ def test_simulate_matches_the_unoptimised_loop_bit_for_bit(stack, perts, init):
     assert np.array_equal(log.signals["S"], S)
 
 
+def test_simulate_matches_the_unoptimised_loop_on_a_long_flight():
+    """ERLSM with the "filtered" desired-angle derivatives, circle, 6 s, no perturbation: the flight this file
+    used to pin with numbers recorded on another machine. That pin was a knife-edge, not a regression check:
+    the flight starts at an exact hover, where the mixer round trip leaves a torque that should be 0 as a
+    CPU-dependent residue (w2 @ m_t is 0 N m with a non-FMA BLAS kernel, -1.2e-18 N m on pitch with this
+    machine's OpenBLAS kernel, +-6e-19 with FMA chains in other orders) and sign(S) turns its sign into a
+    full reaching torque. Measured: a 1-ulp change of one entry of Mixer.m_t moves the final roll from
+    0.04496 to -0.01878 (the old pin, to 1e-15) or 0.04064, initial states perturbed by 1e-15 or 1e-12 land
+    on the same few branches (final state 0.05-0.14 away), and within a branch the flight is well
+    conditioned (other BLAS/libm kernels move it by < 1e-14). No tolerance fits between 1e-15 and a branch
+    jump, so the oracle is computed here, on the machine under test: the same floating-point operations
+    in the same order give the same bits (measured: equal)."""
+    def make():
+        return make_controller("erlsm", desired_derivatives="filtered")
+
+    log = simulate(make(), Circle(), 6.0, seed=3)
+    X, u, S = _reference_loop(make(), Circle(), 6.0, seed=3)
+    assert len(log.t) == len(X) == 1201 and log.ok
+    assert np.array_equal(log.X, X)
+    assert np.array_equal(log.u_cmd, u)
+    assert np.array_equal(log.signals["S"], S)
+
+
+# 1.1 deg roll, -0.6 deg pitch, 1.7 deg yaw and a (2, -1, 1) cm offset: no channel starts on S = 0
+OFF_EDGE = np.r_[0.02, -0.01, 0.03, 0.02, -0.01, 0.01, np.zeros(6)]
+
+
 def test_simulate_final_state_pinned():
-    """Recorded with simulate() as it was before its loop was optimised (ERLSM with the "filtered"
-    desired-angle derivatives, circle, 6 s, no perturbation; plant with mixer.allocate's rotor allocation).
-    If this fails while the test above passes, the controller or plant numerics changed, not the loop:
-    re-record from the unoptimised loop (_reference_loop)."""
-    log = simulate(make_controller("erlsm", desired_derivatives="filtered"), Circle(), 6.0, seed=3)
+    """Recorded from the unoptimised loop (_reference_loop, equal to simulate() bit for bit) on an AMD EPYC:
+    ERLSM with the "filtered" desired-angle derivatives, circle, 6 s, no perturbation, started off the
+    knife-edge of the exact hover (test above). If this fails while the tests above pass, the controller or
+    plant numerics changed, not the loop: re-record from _reference_loop.
+
+    The tolerance is measured, not guessed: from this start no S passes within 5e-7 of 0 (smallest |S|),
+    a 1-ulp change of any entry of the mixer matrices (m_t, m_inv_t; 64 runs) moves the final state and
+    command by at most 1.3e-13, another OpenBLAS kernel (Sandybridge, Prescott), glibc's non-FMA libm or
+    numba's generic-CPU code by at most 1e-14, and initial states perturbed by 1e-12 (1e-9) by at most
+    4e-12 (3e-9): the flight amplifies rounding a few times, not exponentially. atol = 1e-9 leaves 1e4x over
+    the rounding of any CPU and still catches any real change of the equations or gains."""
+    log = simulate(make_controller("erlsm", desired_derivatives="filtered"), Circle(), 6.0, seed=3,
+                   initial_state=OFF_EDGE)
     assert len(log.t) == 1201 and log.ok
-    assert log.X[-1].tolist() == [-0.01878205679894215, -0.04992905427096431, -0.00012210932867572847,
-                                  0.0007035586347506894, 0.9983010945109512, -1.0005398133334444]
-    assert log.u_cmd[-1].tolist() == [0.5512366412318596, -0.0010318256415176013, 0.005827724073389419,
-                                      -1.1096562314720547e-05]
+    np.testing.assert_allclose(log.X[-1], [0.04320667135002627, -0.06976020202024576, 8.761820059879167e-06,
+                                           0.000242390555324884, 0.9968716788330613, -0.9998158908037645],
+                               rtol=0, atol=1e-9)
+    np.testing.assert_allclose(log.u_cmd[-1], [0.552316232925398, 0.0005352514337724698, 0.01312828917865382,
+                                               0.0001601206161295403], rtol=0, atol=1e-9)
 
 
 def test_divergence_is_reported_when_it_happens():

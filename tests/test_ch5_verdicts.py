@@ -12,15 +12,25 @@ from offboard.reproduce import ch5
 
 VERDICTS = {
     "flsmc-tde-beats-smc": False,          # x and y: the reaching phase of the initial offset, equal in both
+    # z: TDE 2.7e-3-5.8e-3 m against sliding mode 7.2e-3-3.5e-2 m over 10 starts perturbed by 1e-12 (held in all)
     "flsmc-tde-beats-smc-z": True,
     "soed-improves-flsmc": False,          # the SOED converges to the analytic derivatives: no gain beyond 5 %
     "soed-beats-position-only": True,
     "soed-beats-position-only-noisy": True,
     "tanh-smoother-than-sign": True,
-    "tanh-error-larger": True,             # seed 1 only: over gust seeds 1-6 tanh is lower on 4 (docs/notes/ch5.md)
     "flsmc-no-saturation": False,          # rotors reach their limits (Sign chatter, attitude transients)
     "reaching-times": True,
 }
+# "tanh-error-larger" (sec. 5.6: z smaller with Sign than with tanh) is not pinned: in quick mode its verdict is
+# decided by rounding. The follower starts with psi = psi_d and zero rates, so S_psi = 0 exactly; the first step
+# leaves a rounding residue (here psi = -2e-21 rad, S_psi = -8e-19) whose size and sign depend on the CPU's
+# BLAS/libm kernels, Sign answers it with a full yaw reaching torque, and the rotor-saturation episodes amplify
+# the rest. Measured on the two flights over starts perturbed by 1e-12 (10 runs; 1e-15 gives the same spread):
+# z RMS 1.5e-3 to 5.0e-3 m with Sign, 1.6e-3 to 1.1e-2 m with tanh; unperturbed 2.58e-3 vs 1.69e-3 (False) on an
+# AMD EPYC, True on the CI machine. Over gust seeds 1-6 tanh is lower on 4 as well (docs/notes/ch5.md). What is
+# robust is asserted in test_sign_vs_tanh_z_within_the_measured_band.
+FRAGILE = {"tanh-error-larger"}
+Z_BAND = (1e-3, 2e-2)    # m: the measured 1.5e-3 ... 1.1e-2 of both flights, with a margin of 1.5x below, 1.8x above
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +39,21 @@ def study():
 
 
 def test_verdicts_pinned(study):
-    got = {c.id: c.holds for c in study.claims}
+    got = {c.id: c.holds for c in study.claims if c.id not in FRAGILE}
     assert got == VERDICTS, {c.id: c.evidence for c in study.claims}
+    assert {c.id for c in study.claims} == set(VERDICTS) | FRAGILE
+
+
+def test_sign_vs_tanh_z_within_the_measured_band(study):
+    """The fragile verdict's robust part: both flights fly, the claim is judged (True or False, not None) and
+    agrees with its numbers, and both z errors are millimetres (Z_BAND), not the decimetres of a lost sliding
+    mode (position only: 0.92 m) or the 0.19 m of the full-length tanh flight's saturation episode."""
+    so = "FLSMC with TDE & SOED"
+    claim = next(c for c in study.claims if c.id == "tanh-error-larger")
+    z_sign, z_tanh = study.table.value("e_z_rms", so), study.table.value("e_z_rms", f"{so} (tanh)")
+    assert claim.holds is not None and bool(claim.holds) == bool(z_sign < z_tanh), claim.evidence
+    for z in (z_sign, z_tanh):
+        assert Z_BAND[0] < z < Z_BAND[1], claim.evidence
 
 
 def test_flights_do_not_diverge(study):

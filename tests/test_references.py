@@ -105,8 +105,11 @@ def test_registry_names_and_errors():
         make_reference("missing.json")
     with pytest.raises(UnknownReference):
         reference_class("spiral")
-    with pytest.raises(WaypointError, match=r"\.json or \.toml"):
+    # .yaml is a waypoint format (offboard/references/waypoints.py): a missing one is a missing file, not a bad suffix
+    with pytest.raises(WaypointError, match=r"square\.yaml: no such waypoint file"):
         make_reference(str(MISSION_DIR / "square.yaml"))
+    with pytest.raises(WaypointError, match=r"square\.txt: waypoint files are \.json, \.toml, \.yaml or \.yml"):
+        make_reference(str(MISSION_DIR / "square.txt"))
 
 
 def test_registry_missing_lazy_module_is_a_clear_error(monkeypatch):
@@ -313,8 +316,13 @@ def test_bad_toml_and_unsupported_formats(tmp_path):
         load_waypoints(f)
     y = tmp_path / "mission.yaml"
     y.write_text("waypoints: []\n")
-    with pytest.raises(WaypointError, match=r"mission\.yaml: waypoint files are \.json or \.toml"):
+    # YAML is read now: the file gets as far as its content, and an empty list is refused by name
+    with pytest.raises(WaypointError, match=r"mission\.yaml: waypoints: must be a list of at least 1 waypoint"):
         load_waypoints(y)
+    t = tmp_path / "mission.txt"
+    t.write_text("waypoints: []\n")
+    with pytest.raises(WaypointError, match=r"mission\.txt: waypoint files are \.json, \.toml, \.yaml or \.yml"):
+        load_waypoints(t)
     with pytest.raises(WaypointError, match="no such waypoint file"):
         load_waypoints(tmp_path / "nothing.json")
 

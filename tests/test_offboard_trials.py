@@ -1,0 +1,62 @@
+"""Every controller stack flies the Ch. 3 circle end to end over real MAVLink against `quadstation sim
+--lockstep` (a separate process) at the torque level, through `quadstation trial`'s run_trial; the lockstep
+results agree with the offline reproduction of the same scenario (docs/offboard-service.md, "Trials"); and the
+offline verdict "ERLSM with HPC beats ERLSM without it under the thesis sine" holds over MAVLink too.
+
+Quick mode: 10 s of the circle per stack (the climb and one full turn), 12 s for the verdict."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from offboard.controllers.registry import available
+from offboard.service_cli import AXES, run_trial
+
+# stacks whose lockstep flight must agree with the offline one. The Ch. 5 stacks (FLSMC, gains for the 1.83 kg
+# quad, off-design on the Rolling Spider) start on a knife edge: at an exact hover their switching surfaces are
+# exactly 0 and a last-bit difference picks the first push (tests/test_all_stacks.py measured z RMS 0.004-0.26 m
+# over 100 starts nudged by 1e-12 offline). Their z is bounded as there (0.5 m), x and y at 5 cm; not compared.
+AGREEING = ("smc", "erlsm", "hpc-erlsm", "hpc-smc", "tluc-erlsm", "sta", "ntsta")
+CH5 = ("flsmc-tde", "flsmc-tde-soed", "smc-ch5")
+BOUND_M = 0.005
+CH5_BOUND_M = (0.05, 0.05, 0.5)
+
+
+def rms_vec(d: dict) -> np.ndarray:
+    return np.array([d[a] for a in AXES])
+
+
+@pytest.mark.parametrize("stack", available())
+def test_every_stack_flies_the_circle_over_mavlink_in_lockstep(stack):
+    r = run_trial(stack, "circle", duration=10.0, lockstep=True, offline=True, say=lambda m: None)
+    rms = rms_vec(r["rms"])
+    off = rms_vec(r["offline"]["rms"])
+    print(f"\n{stack}: trial x {rms[3]:.5f} y {rms[4]:.5f} z {rms[5]:.5f} m / offline x {off[3]:.5f} y {off[4]:.5f} "
+          f"z {off[5]:.5f} m; wall {r['wall_s']:.2f} s, {r['loop']}")
+    assert r["completed"], r["reason"]
+    assert r["mission_s"] >= 10.0
+    assert np.all(rms[3:6] < (CH5_BOUND_M if stack in CH5 else BOUND_M)), rms
+    if stack in AGREEING:
+        assert r["offline"]["agrees"], (rms, off)
+
+
+def test_hpc_verdict_holds_over_mavlink():
+    """Ch. 3: with the thesis sine (a = 0.05 u_i,max, 1 Hz, every input), ERLSM drifts by decimetres to metres in
+    x and y, and HPC-ERLSM holds the circle: to millimetres offline, to 1-3 cm over MAVLink, where the flight
+    starts on the ground with the compensator held at zero until liftoff (docs/offboard-service.md, "Ground").
+    e_z: offline HPC takes it from 2 cm to 0.4 mm; over MAVLink both fly it under 1 mm (erlsm 0.8 mm, hpc-erlsm
+    0.7 mm), too close to call, so the z verdict is asserted offline only."""
+    pert = [("sine", {})]
+    runs = {s: run_trial(s, "circle", duration=12.0, lockstep=True, perturbations=pert, offline=True,
+                         say=lambda m: None) for s in ("erlsm", "hpc-erlsm")}
+    trial = {s: rms_vec(r["rms"]) for s, r in runs.items()}
+    offline = {s: rms_vec(r["offline"]["rms"]) for s, r in runs.items()}
+    print(f"\nsine: erlsm {trial['erlsm'][3:6]} (offline {offline['erlsm'][3:6]}), hpc-erlsm "
+          f"{trial['hpc-erlsm'][3:6]} (offline {offline['hpc-erlsm'][3:6]})")
+    assert all(r["completed"] for r in runs.values())
+    # the verdict: HPC reduces e_x, e_y (and e_z offline), by more than 5x over MAVLink
+    assert np.all(offline["hpc-erlsm"][3:6] < offline["erlsm"][3:6])
+    assert np.all(5.0 * trial["hpc-erlsm"][3:5] < trial["erlsm"][3:5])
+    assert np.all(trial["hpc-erlsm"][3:5] < 0.05) and trial["hpc-erlsm"][5] < 0.005
+    assert trial["erlsm"][4] > 0.1                       # without HPC: decimetres off in y
