@@ -1,5 +1,5 @@
 """The offboard loop in real time against `quadstation sim` (a separate process): for each rate, the vehicle
-takes off and hovers with hpc-erlsm at the torque level for --duration s while the loop runs, then lands.
+takes off and hovers with erlsm (--controller) at the torque level for --duration s while the loop runs, then lands.
 
     uv run python benchmarks/bench_offboard_loop.py [--duration 120] [--rates 200,1000] [--json PATH]
 
@@ -24,13 +24,13 @@ from offboard.service import OffboardService, ServiceConfig
 from sim_bridge.process import SimProcess, free_udp_port
 
 
-def run(rate: float, duration: float, controller: str) -> dict:
+def run(rate: float, duration: float, controller: str, telemetry: bool = True) -> dict:
     port = free_udp_port()
     with tempfile.TemporaryDirectory() as tmp:
         sim = SimProcess(["--api-port", str(port), "--gcs-port", "none", "--api-local-port", "0",
                           "--gcs-local-port", "0", "--rate", f"{rate:g}", "--quiet"], Path(tmp), duration + 120)
         svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, rate=rate,
-                                            telemetry=True, loop_window=int(rate * (duration + 30))))
+                                            telemetry=telemetry, loop_window=int(rate * (duration + 30))))
         try:
             svc.start()
             svc.wait_service_time(1.2)
@@ -51,7 +51,7 @@ def run(rate: float, duration: float, controller: str) -> dict:
             svc.close()
             sim.stop()
     lat = stats["values_ms"].get("latency", {})
-    return {"rate_hz": rate, "duration_s": duration, "achieved_hz": stats["achieved_hz"], "ticks": stats["ticks"],
+    return {"controller": controller, "rate_hz": rate, "duration_s": duration, "achieved_hz": stats["achieved_hz"], "ticks": stats["ticks"],
             "jitter_ms": stats["jitter_ms"], "max_jitter_ms": stats["max_jitter_ms"],
             "missed_deadlines": stats["missed_deadlines"], "skipped_periods": stats["skipped_periods"],
             "missed_fraction": stats["missed_fraction"], "latency_ms": lat,
@@ -63,12 +63,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=120.0)
     ap.add_argument("--rates", default="200,1000")
-    ap.add_argument("--controller", default="hpc-erlsm")
+    ap.add_argument("--controller", default="erlsm")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--no-telemetry", action="store_true", help="without zenoh telemetry (to see its cost)")
     args = ap.parse_args(argv)
     out = {"machine": platform.platform(), "python": sys.version.split()[0], "runs": []}
     for r in (float(x) for x in args.rates.split(",")):
-        res = run(r, args.duration, args.controller)
+        res = run(r, args.duration, args.controller, telemetry=not args.no_telemetry)
+        res["telemetry"] = not args.no_telemetry
         out["runs"].append(res)
         j, la = res["jitter_ms"], res["latency_ms"]
         print(f"{r:6.0f} Hz for {args.duration:g} s: achieved {res['achieved_hz']:.2f} Hz, jitter p50 {j['p50']:.3f} "

@@ -21,8 +21,11 @@ so the simulated time runs as fast as the two processes allow.
 
 from __future__ import annotations
 
+import gc
+import itertools
 import logging
 import math
+import sys
 import threading
 import time
 from collections import deque
@@ -65,6 +68,7 @@ AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
 LIFTOFF_HEIGHT = 0.02        # m above it: off the ground (compensators restart, see _liftoff)
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
+TELEMETRY_QUEUE = 2000       # periods of telemetry waiting for the telemetry thread (then the oldest are dropped)
 STATUS_PERIOD = 0.5          # s between periodic status samples
 
 
@@ -86,7 +90,8 @@ class ServiceConfig:
     name: str = "v1"                       # the vehicle's name in the zenoh key space
     sysid: int | None = None               # None: the first vehicle heard
     lockstep: bool = False
-    phase: float = 0.001                   # s after the ATTITUDE arrival where the loop's deadlines sit
+    phase: float | None = None             # s after the ATTITUDE arrival where the loop's deadlines sit;
+                                           # None: min(1 ms, period / 4)
     takeoff_altitude: float = 1.0          # m
     end_hold: float = 1.0                  # s held at a mission's last point
     switch_blend: float = 0.25             # s over which a new controller takes over from the old one
@@ -113,6 +118,8 @@ class ServiceConfig:
             raise ConfigError(f"--level must be one of {', '.join(LEVELS)} (got {self.level!r})")
         if self.controller not in available():
             raise ConfigError(f"unknown controller {self.controller!r}; known: {', '.join(available())}")
+        if self.phase is None:
+            self.phase = min(0.001, 0.25 / rate)
         if not (0.0 <= self.phase < 1.0 / rate):
             raise ConfigError(f"phase must lie in [0, period) (got {self.phase!r})")
         if self.ground_compensator not in ("auto", "reset-at-liftoff", "hold"):
@@ -207,6 +214,10 @@ class OffboardService:
         self._lockstep_vt = -1
         self._lockstep_ticks = 0
         self._closed = False
+        self._tq: deque = deque(maxlen=TELEMETRY_QUEUE)
+        self._tq_ready = threading.Event()
+        self.telemetry_dropped = 0          # periods whose telemetry was dropped (the worker fell behind)
+        self.telemetry_errors = 0
         self.sysid: int | None = config.sysid
         self.plan_vehicle_time = math.nan   # the vehicle's clock when the current plan started
         self._ground_start = False          # the current plan started on the ground and has not lifted yet
@@ -360,10 +371,18 @@ class OffboardService:
         cfg = self.config
         self._session = open_session("peer", cfg.zenoh_connect, cfg.zenoh_listen)
         self._telemetry = TelemetryPublisher(self._session, cfg.name)
+        threading.Thread(target=self._telemetry_worker, name=f"telemetry-{cfg.name}", daemon=True).start()
         from offboard.service_commands import command_handlers
         self._commands_server = CommandServer(self._session, cfg.name, command_handlers(self))
 
     def _start_loop(self) -> None:
+        # the loop thread shares the GIL with the link's reader thread and zenoh's callbacks; Python hands the
+        # GIL over every 5 ms by default, a whole period at 200 Hz: ask for a tenth of a period
+        sys.setswitchinterval(min(sys.getswitchinterval(), max(self.period / 10.0, 1e-4)))
+        # the modules, compiled kernels and zenoh objects loaded so far never die: keep them out of the
+        # collector's full passes, which otherwise walk them all and stall the loop for milliseconds
+        gc.collect()
+        gc.freeze()
         # phase: put the grid `phase` after the arrival of the vehicle's ATTITUDE (docs/offboard-loop.md)
         self._t_att = None
         self._wait_for(lambda: self._t_att is not None, 2.0)
@@ -555,24 +574,39 @@ class OffboardService:
         pub = self._telemetry
         if pub is None:
             return
-        try:
-            level = "torque" if self.adapter.level == "actuator" else (
-                "position" if self.adapter.level.startswith("hold") or self.adapter.level == "position"
-                else "attitude")
-            limits = list(getattr(self.adapter.report, "clipped", ()) or ())
-            if cmd is not None and bool(np.any(cmd.tilt_limited)):
-                limits.append("tilt")
-            comp = getattr(getattr(self.controller, "compensator", None), "name", "")
-            for topic, payload in period_payloads(
-                    t, st, ref, cmd, level=level, limits=limits, compensator="" if comp == "none" else comp, E=E,
-                    rms=self.rms.value(), mission=plan.name if plan is not None else "",
-                    time_source="sim" if self.config.lockstep else "wall"):
-                pub.publish(topic, payload)
-            self._publish_loop(t)
-            if t - self._last_status >= STATUS_PERIOD or self._status_changed():
-                self.publish_status()
-        except Exception as exc:  # noqa: BLE001 - telemetry never stops the loop
-            log.debug("telemetry failed: %s", exc)
+        level = "torque" if self.adapter.level == "actuator" else (
+            "position" if self.adapter.level.startswith("hold") or self.adapter.level == "position" else "attitude")
+        limits = list(getattr(self.adapter.report, "clipped", ()) or ())
+        if cmd is not None and bool(np.any(cmd.tilt_limited)):
+            limits.append("tilt")
+        comp = getattr(getattr(self.controller, "compensator", None), "name", "")
+        # the payloads are built, encoded and published by the telemetry thread, off the loop's period
+        q = self._tq
+        if len(q) == q.maxlen:
+            self.telemetry_dropped += 1
+        q.append((t, st, ref, cmd, level, limits, "" if comp == "none" else comp, E, self.rms.value(),
+                  plan.name if plan is not None else ""))
+        self._tq_ready.set()
+
+    def _telemetry_worker(self) -> None:
+        pub, source = self._telemetry, "sim" if self.config.lockstep else "wall"
+        q = self._tq
+        while not self._closed:
+            self._tq_ready.wait(0.1)
+            self._tq_ready.clear()
+            while q:
+                t, st, ref, cmd, level, limits, comp, E, rms, mission = q.popleft()
+                try:
+                    for topic, payload in period_payloads(t, st, ref, cmd, level=level, limits=limits,
+                                                          compensator=comp, E=E, rms=rms, mission=mission,
+                                                          time_source=source):
+                        pub.publish(topic, payload)
+                    self._publish_loop(t)
+                    if t - self._last_status >= STATUS_PERIOD or self._status_changed():
+                        self.publish_status()
+                except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
+                    self.telemetry_errors += 1
+                    log.debug("telemetry failed: %s", exc)
 
     def _publish_loop(self, t: float) -> None:
         from gcs.telemetry.schemas import LoopMsg
@@ -586,7 +620,10 @@ class OffboardService:
             stages[name] = tm - start
             start = tm
         jit = loop._jitter
-        recent = np.fromiter(list(jit)[-200:], float) if jit else np.zeros(0)
+        try:
+            recent = np.fromiter(itertools.islice(reversed(jit), 200), float) if jit else np.zeros(0)
+        except RuntimeError:                  # the loop appended meanwhile
+            recent = np.zeros(0)
         lat = [v for n, v in lt.values if n == "latency"]
         self._telemetry.publish("loop", LoopMsg(
             t=t, period=self.period, dt=self.period + (lt.jitter if lt else 0.0),

@@ -355,7 +355,8 @@ def up_main(argv) -> int:
                     "taking zenoh commands, until Ctrl-C, which lands the vehicle and stops everything.")
     ap.add_argument("--mission", default="circle", metavar="NAME|FILE|none",
                     help="mission flown once at start (default circle; none: wait for commands)")
-    ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop everything after S s")
+    ap.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="stop everything S s after the start (a first mission still flying is flown to its end)")
     ap.add_argument("--web-port", type=int, default=8080, metavar="PORT", help="web view port (default 8080)")
     ap.add_argument("--api-port", type=int, default=14540, metavar="PORT",
                     help="UDP port the simulated vehicle sends to and the service listens on (default 14540)")
@@ -377,8 +378,8 @@ def up_main(argv) -> int:
     rc = EXIT_OK
     end = math.inf if args.duration is None else time.monotonic() + args.duration
     with tempfile.TemporaryDirectory(prefix="quadstation-up-") as tmp:
-        sim = SimProcess(["--api-port", str(args.api_port), "--api-local-port", "0", "--vehicle", args.vehicle,
-                          "--quiet"], Path(tmp), limit_s=10 * 86400.0, tag="up")
+        sim = SimProcess(["--api-port", str(args.api_port), "--api-local-port", "0", "--gcs-local-port", "0",
+                          "--vehicle", args.vehicle, "--quiet"], Path(tmp), limit_s=10 * 86400.0, tag="up")
         svc = None
         try:
             cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{args.api_port}", controller=args.controller,

@@ -1,4 +1,5 @@
 """The loop's view of one period as the zenoh telemetry schemas (gcs/telemetry/schemas.py, docs/telemetry.md).
+Vectors are passed as numpy arrays (the encoder writes them directly); decoded payloads carry lists.
 
     rms = RunningRms()                          # per-channel RMS of E since the mission started
     msgs = period_payloads(t, state, ref, cmd, level=..., limits=..., compensator=..., rms=rms)
@@ -65,7 +66,7 @@ def desired_vector(cmd, ref) -> np.ndarray:
 def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str], compensator: str,
                     E: np.ndarray, rms: np.ndarray, mission: str = "", time_source: str = "wall") -> list:
     """[(topic, payload)] for state, reference, control, compensator and errors of one period."""
-    out = [("state", StateMsg(t=t, X=state.X.tolist(), Xdot=state.Xdot.tolist(), time_source=time_source))]
+    out = [("state", StateMsg(t=t, X=state.X, Xdot=state.Xdot, time_source=time_source))]
     sig = cmd.signals if cmd is not None else {}
     xd_dot = sig.get("Xd_dot")
     xd_ddot = sig.get("Xd_ddot")
@@ -74,23 +75,23 @@ def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str],
                            ref.vel])
     acc6 = np.concatenate([np.asarray(xd_ddot, float)[0:3] if xd_ddot is not None else [0.0, 0.0, ref.yaw_acc],
                            ref.acc])
-    out.append(("reference", ReferenceMsg(t=t, Xd=Xd.tolist(), Xd_dot=vel6.tolist(), Xd_ddot=acc6.tolist(),
+    out.append(("reference", ReferenceMsg(t=t, Xd=Xd, Xd_dot=vel6, Xd_ddot=acc6,
                                           mission=mission)))
     if cmd is not None:
         out.append(("control", ControlMsg(
-            t=t, U=np.asarray(cmd.U, float).tolist(), u=np.asarray(cmd.u, float).tolist(),
-            omega=np.asarray(cmd.omega, float).tolist(), saturated=[bool(s) for s in np.asarray(cmd.saturated)],
-            attitude_d=np.asarray(cmd.attitude, float).tolist(), level=level, limits=list(limits))))
-        loops = {k[5:]: np.asarray(v, float).tolist() for k, v in sig.items() if k.startswith("comp.")}
+            t=t, U=np.asarray(cmd.U, float), u=np.asarray(cmd.u, float), omega=np.asarray(cmd.omega, float),
+            saturated=np.asarray(cmd.saturated, bool), attitude_d=np.asarray(cmd.attitude, float), level=level,
+            limits=list(limits))))
+        loops = {k[5:]: np.asarray(v, float) for k, v in sig.items() if k.startswith("comp.")}
         total = loops.pop("total", None)
         if total is None:
             gh = sig.get("gamma_hat")
-            total = np.asarray(gh, float).tolist() if gh is not None else [0.0] * 6
+            total = np.asarray(gh, float) if gh is not None else np.zeros(6)
         out.append(("compensator", CompensatorMsg(t=t, name=compensator, total=total, loops=loops)))
         S = sig.get("S")
-        s_list = np.asarray(S, float).tolist() if S is not None else NAN6
+        s_list = np.asarray(S, float) if S is not None else NAN6
     else:
         s_list = NAN6
-    out.append(("errors", ErrorsMsg(t=t, E=np.asarray(E, float).tolist(), S=s_list,
-                                    rms=np.asarray(rms, float).tolist(), rms_window=0.0)))
+    out.append(("errors", ErrorsMsg(t=t, E=np.asarray(E, float), S=s_list, rms=np.asarray(rms, float),
+                                    rms_window=0.0)))
     return out

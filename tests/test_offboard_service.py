@@ -239,3 +239,41 @@ def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
     assert rc == 143, log[-2000:]
     assert "landing the vehicle before exiting" in log and "disarmed" in log, log[-2000:]
     assert not res.exists() or not json.loads(res.read_text())["completed"]
+
+
+# --- quadstation up --------------------------------------------------------------------------------------------
+def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
+    api, endpoint = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}"
+    out_path = tmp_path / "up.out"
+    out = out_path.open("w")
+    proc = subprocess.Popen([*quadstation_command(), "up", "--mission", "hover", "--api-port", str(api),
+                             "--zenoh-listen", endpoint, "--name", "upv"],
+                            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    session = None
+    statuses: list = []
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end and "hovering, Ctrl-C lands" not in out_path.read_text():
+            assert proc.poll() is None, out_path.read_text()[-3000:]
+            time.sleep(0.2)
+        session = open_session("peer", connect=endpoint)
+        sub = TelemetrySubscriber(session, "quad/upv/status", lambda k, p: statuses.append(p))
+        end = time.monotonic() + 10
+        while time.monotonic() < end and not any(p.armed and p.mode == "OFFBOARD" for p in statuses):
+            time.sleep(0.1)
+        sub.close()
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(60)
+    finally:
+        if session is not None:
+            session.close()
+        if proc.poll() is None:
+            terminate(proc)
+        out.close()
+    log = out_path.read_text()
+    assert "telemetry: zenoh " + endpoint in log and "web view:" in log
+    assert "hover with hpc-erlsm: completed" in log, log[-3000:]
+    assert any(p.armed and p.mode == "OFFBOARD" and p.controller == "hpc-erlsm" for p in statuses), statuses[-3:]
+    assert rc == 0, log[-3000:]
+    assert "landing the vehicle before exiting" in log and "disarmed" in log
+    assert "stopped: simulated vehicle, offboard service" in log
