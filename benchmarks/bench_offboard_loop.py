@@ -51,7 +51,8 @@ def run(rate: float, duration: float, controller: str, telemetry: bool = True) -
             svc.close()
             sim.stop()
     lat = stats["values_ms"].get("latency", {})
-    return {"controller": controller, "rate_hz": rate, "duration_s": duration, "achieved_hz": stats["achieved_hz"], "ticks": stats["ticks"],
+    return {"controller": controller, "rate_hz": rate, "duration_s": duration, "achieved_hz": stats["achieved_hz"],
+            "ticks": stats["ticks"],
             "jitter_ms": stats["jitter_ms"], "max_jitter_ms": stats["max_jitter_ms"],
             "missed_deadlines": stats["missed_deadlines"], "skipped_periods": stats["skipped_periods"],
             "missed_fraction": stats["missed_fraction"], "latency_ms": lat,

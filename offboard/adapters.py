@@ -219,6 +219,7 @@ class TorqueAdapter(Adapter):
         if not (np.all(np.isfinite(lim)) and np.all(lim > 0)):
             raise AdapterConfigError(f"actuator limits must be positive and finite (got {lim.tolist()})")
         self.limits = lim                       # [u1,max, u2,max, u3,max, u4,max]
+        self._lim = tuple(float(x) for x in lim)
 
     @classmethod
     def required_params(cls) -> dict[str, str]:
@@ -233,14 +234,14 @@ class TorqueAdapter(Adapter):
 
     def controls(self, u) -> tuple[np.ndarray, tuple[str, ...]]:
         """u = [u1, u2, u3, u4] -> the clipped controls [c0, c1, c2, c3] and the names of the clipped ones."""
-        u = np.asarray(u, float)
-        raw = np.array([u[1], u[2], u[3], u[0]]) / np.array([self.limits[1], self.limits[2], self.limits[3],
-                                                             self.limits[0]])
-        c = np.empty(4)
-        c[0:3] = np.clip(raw[0:3], -1.0, 1.0)
-        c[3] = min(max(raw[3], 0.0), 1.0)
+        # plain floats: this runs every period, and numpy's per-call overhead on 4 values is most of its cost
+        u0, u1, u2, u3 = (float(x) for x in u)
+        lim = self._lim
+        raw = (u1 / lim[1], u2 / lim[2], u3 / lim[3], u0 / lim[0])
+        c = [min(max(raw[0], -1.0), 1.0), min(max(raw[1], -1.0), 1.0), min(max(raw[2], -1.0), 1.0),
+             min(max(raw[3], 0.0), 1.0)]
         names = ("roll", "pitch", "yaw", "thrust")
-        return c, tuple(n for n, a, b in zip(names, raw, c, strict=True) if a != b)
+        return np.array(c), tuple(n for n, a, b in zip(names, raw, c, strict=True) if a != b)
 
     def _build(self, cmd, state, ref):
         cmd = _need_command(cmd)

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from offboard.model.rotation import body_to_euler_rates, rotation_matrix
+from offboard.model.rotation import body_to_euler_rates_scalar, rotate_body_to_ned_scalar
 from offboard.types import State
 
 REORDER_WINDOW = 1.0     # s of vehicle time: an older timestamp within this is a reordered datagram
@@ -40,10 +40,15 @@ _BODY_FRAMES = (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_BODY_NED, mavlin
 class Sample:
     """The newest accepted values of one source."""
 
-    values: np.ndarray           # attitude: [phi, theta, psi_raw, p, q, r]; position: [x, y, z, vx, vy, vz]
+    values: list                 # attitude: [phi, theta, psi, p, q, r] (psi unwrapped); position: [x, y, z, vx, vy, vz]
     received: float              # caller's clock (s)
     vehicle_time: float          # the vehicle's timestamp (s since its boot)
     kind: str                    # the message it came from
+
+
+def _all_finite(vals) -> bool:
+    isfinite = math.isfinite
+    return all(isfinite(v) for v in vals)
 
 
 def euler_from_quaternion(q) -> np.ndarray:
@@ -88,10 +93,10 @@ class StateAssembler:
         if self.system is not None and msg.get_srcSystem() != self.system:
             return False
         if kind == "ATTITUDE":
-            vals = np.array([msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed], float)
+            vals = [msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
             return self._take("attitude", vals, t_received, msg.time_boot_ms * 1e-3, kind)
         if kind == "LOCAL_POSITION_NED":
-            vals = np.array([msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz], float)
+            vals = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz]
             return self._take("position", vals, t_received, msg.time_boot_ms * 1e-3, kind)
         if not self.use_odometry:
             return False
@@ -100,17 +105,18 @@ class StateAssembler:
             return False
         ang = euler_from_quaternion(msg.q)
         vt = msg.time_usec * 1e-6
-        att = np.array([ang[0], ang[1], ang[2], msg.rollspeed, msg.pitchspeed, msg.yawspeed], float)
-        vel = np.array([msg.vx, msg.vy, msg.vz], float)
-        if msg.child_frame_id in _BODY_FRAMES and np.all(np.isfinite(ang)):
-            vel = rotation_matrix(ang[0], ang[1], ang[2]) @ vel
-        pos = np.array([msg.x, msg.y, msg.z, vel[0], vel[1], vel[2]], float)
+        phi, theta, psi = float(ang[0]), float(ang[1]), float(ang[2])
+        att = [phi, theta, psi, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
+        vel = (msg.vx, msg.vy, msg.vz)
+        if msg.child_frame_id in _BODY_FRAMES and _all_finite(ang):
+            vel = rotate_body_to_ned_scalar(phi, theta, psi, vel)
+        pos = [msg.x, msg.y, msg.z, vel[0], vel[1], vel[2]]
         a = self._take("attitude", att, t_received, vt, kind)
         p = self._take("position", pos, t_received, vt, kind)
         return a or p
 
-    def _take(self, source: str, vals: np.ndarray, t_received: float, vehicle_time: float, kind: str) -> bool:
-        if not np.all(np.isfinite(vals)):
+    def _take(self, source: str, vals: list, t_received: float, vehicle_time: float, kind: str) -> bool:
+        if not _all_finite(vals):
             self.rejected += 1
             return False
         key = (source, kind)                     # each message kind has its own vehicle clock
@@ -152,13 +158,10 @@ class StateAssembler:
         att, pos = self.sources["attitude"], self.sources["position"]
         if att is None or pos is None:
             return None
-        a = att.values
-        X = np.empty(6)
-        Xdot = np.empty(6)
-        X[0:3] = a[0:3]
-        X[3:6] = pos.values[0:3]
-        Xdot[0:3] = body_to_euler_rates(a[0:3], a[3:6])
-        Xdot[3:6] = pos.values[3:6]
+        a, b = att.values, pos.values
+        rates = body_to_euler_rates_scalar(a[0], a[1], a[3], a[4], a[5])      # (3.30)
+        X = np.array([a[0], a[1], a[2], b[0], b[1], b[2]])
+        Xdot = np.array([rates[0], rates[1], rates[2], b[3], b[4], b[5]])
         self.used_arrival = max(att.received, pos.received)
         self.used_oldest_arrival = min(att.received, pos.received)
         return State(float(now if t is None else t), X, Xdot)

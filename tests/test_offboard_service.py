@@ -262,6 +262,9 @@ def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
         while time.monotonic() < end and not any(p.armed and p.mode == "OFFBOARD" for p in statuses):
             time.sleep(0.1)
         sub.close()
+        # quadstation monitor, a separate process, sees the vehicle with its controller and loop figures
+        mon = subprocess.run([*quadstation_command(), "monitor", "--zenoh-connect", endpoint, "--once", "--wait", "2"],
+                             capture_output=True, text=True, timeout=60)
         proc.send_signal(signal.SIGINT)
         rc = proc.wait(60)
     finally:
@@ -277,3 +280,6 @@ def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
     assert rc == 0, log[-3000:]
     assert "landing the vehicle before exiting" in log and "disarmed" in log
     assert "stopped: simulated vehicle, offboard service" in log
+    assert mon.returncode == 0, mon.stderr
+    row = next(line for line in mon.stdout.splitlines() if line.strip().startswith("upv"))
+    assert "hpc-erlsm" in row and "OFFBOARD" in row, mon.stdout

@@ -6,6 +6,8 @@ arrays that broadcast (a trailing axis of 3 for vectors).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # cos(theta) below this is treated as this (with its sign) in (3.30): theta = +-90 deg is gimbal lock.
@@ -64,6 +66,26 @@ def body_to_euler_rates(angles: np.ndarray, body_rates: np.ndarray) -> np.ndarra
     dth = cph * q - sph * r
     dpsi = (sph * q + cph * r) / cth
     return np.stack([dphi, dth, dpsi], axis=-1)
+
+
+def body_to_euler_rates_scalar(phi: float, theta: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """body_to_euler_rates (3.30) for one vehicle in plain floats: the offboard loop's state assembly calls it
+    every period, where numpy's per-call overhead on 3-vectors is most of the cost (same floor, same formula)."""
+    sph, cph, cth = math.sin(phi), math.cos(phi), math.cos(theta)
+    if abs(cth) < COS_THETA_FLOOR:
+        cth = math.copysign(COS_THETA_FLOOR, cth)
+    tth = math.sin(theta) / cth
+    return p + sph * tth * q + cph * tth * r, cph * q - sph * r, (sph * q + cph * r) / cth
+
+
+def rotate_body_to_ned_scalar(phi: float, theta: float, psi: float, v: tuple) -> tuple[float, float, float]:
+    """R(phi, theta, psi) v of (2.2) in plain floats (one vector, every period)."""
+    sph, cph, sth, cth, sps, cps = (math.sin(phi), math.cos(phi), math.sin(theta), math.cos(theta), math.sin(psi),
+                                    math.cos(psi))
+    x, y, z = v
+    return (cth * cps * x + (sph * sth * cps - cph * sps) * y + (cph * sth * cps + sph * sps) * z,
+            cth * sps * x + (sph * sth * sps + cph * cps) * y + (cph * sth * sps - sph * cps) * z,
+            -sth * x + sph * cth * y + cph * cth * z)
 
 
 def wrap_angle(a):
