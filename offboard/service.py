@@ -69,6 +69,7 @@ LIFTOFF_HEIGHT = 0.02        # m above it: off the ground (compensators restart,
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
 TELEMETRY_QUEUE = 2000       # periods of telemetry waiting for the telemetry thread (then the oldest are dropped)
+LOOP_TOPIC_PERIOD = 0.02     # s: the loop topic at 50 Hz ("full rate or as the service chooses", docs/telemetry.md)
 STATUS_PERIOD = 0.5          # s between periodic status samples
 
 
@@ -208,6 +209,7 @@ class OffboardService:
         self._session = None
         self._commands_server = None
         self._last_status = -math.inf
+        self._last_loop_pub = -math.inf
         self._status_key = None
         self._t_att: float | None = None
         self._lockstep_lock = threading.Lock()
@@ -601,7 +603,9 @@ class OffboardService:
                                                           compensator=comp, E=E, rms=rms, mission=mission,
                                                           time_source=source):
                         pub.publish(topic, payload)
-                    self._publish_loop(t)
+                    if t - self._last_loop_pub >= LOOP_TOPIC_PERIOD:
+                        self._last_loop_pub = t
+                        self._publish_loop(t)
                     if t - self._last_status >= STATUS_PERIOD or self._status_changed():
                         self.publish_status()
                 except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
