@@ -46,7 +46,14 @@ def test_arm_disarm_retransmission_and_forced_disarm(make_sim):
     hb = api.wait("HEARTBEAT", lambda h: h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 3)
     assert hb is not None and hb.system_status == M.MAV_STATE_ACTIVE
     assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED  # already armed
-    # a retransmission (confirmation > 0, same parameters) is answered again, not executed again
+    # a retransmission (confirmation > 0, same parameters) is answered again, not executed again. The counts are
+    # read once the vehicle has handled the three commands sent so far: on a loaded machine the client can take
+    # an earlier ACK of the same command for the last one's (they match by command id) and run ahead of it
+    end = time.monotonic() + 3.0
+    while rt.commands.counts["received"] < 3 and time.monotonic() < end:
+        time.sleep(0.01)
+    time.sleep(0.05)
+    api.drain()
     before = dict(rt.commands.counts)
     a1 = api.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN, confirmation=0)
     a2 = api.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN, confirmation=1)
