@@ -54,6 +54,12 @@ def _up(argv):
     return up_main(argv)
 
 
+def _web(argv):
+    from web.server import main
+
+    return main(argv)
+
+
 def _controllers(argv):
     ap = argparse.ArgumentParser(prog="quadstation controllers", description="List the controller stacks.")
     ap.parse_args(argv)
@@ -91,6 +97,7 @@ def _vehicles(argv):
 COMMANDS = {
     "up": (_up, "the main job: simulated vehicle + offboard service + web view, on embedded defaults"),
     "offboard": (_offboard, "fly a mission with a thesis controller over MAVLink (or serve zenoh commands)"),
+    "web": (_web, "the browser ground station (viser), a zenoh client of the offboard service"),
     "trial": (_trial, "fly controllers end to end over MAVLink against the simulated vehicle, print RMS tables"),
     "reproduce": (_reproduce, "run the thesis's simulation studies and compare with its tables"),
     "sim": (_sim, "run the built-in simulated vehicle(s), speaking MAVLink 2 like PX4 SITL"),

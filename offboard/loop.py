@@ -105,6 +105,8 @@ class FixedRateLoop:
         self.name = name
         self._window = int(window)
         self._stop = threading.Event()
+        self._realign: float | None = None
+        self.realignments = 0
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.reset_stats()
@@ -213,6 +215,12 @@ class FixedRateLoop:
         k = max(0, math.ceil((now - t0) / period))
         skipped_before, ran = 0, 0
         while max_ticks is None or ran < max_ticks:
+            if self._realign is not None:         # a new phase asked for by realign(): a new grid from here on,
+                phase, self._realign = self._realign, None    # with k (and tick.t) running on without a jump
+                j = max(0, math.floor((clock() - phase) / period) + 1)
+                t0 = phase + j * period - k * period
+                self.t0 = t0
+                self.realignments += 1
             deadline = t0 + k * period            # absolute: k T from the start, never a running sum
             if deadline >= end_t:
                 break
@@ -236,6 +244,15 @@ class FixedRateLoop:
                 skipped_before = 0
                 k = nxt
         return self.stats()
+
+    def realign(self, t0: float) -> None:
+        """Move the grid's phase to t0 + j T from the next period on (any thread): the next period starts at the
+        first such instant in the future. The tick index k (and so tick.t) runs on by one, without a jump; the
+        shift is not counted as a missed deadline. Used to follow a vehicle whose own loop has shifted
+        (docs/offboard-loop.md, "Phase")."""
+        if not math.isfinite(t0):
+            raise ValueError(f"t0 must be a finite clock time (got {t0!r})")
+        self._realign = float(t0)
 
     def start(self, duration: float | None = None, t0: float | None = None) -> FixedRateLoop:
         """Run in a daemon thread; stop() ends it. A step's exception is kept in .error and ends the loop."""

@@ -70,6 +70,8 @@ UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
 TELEMETRY_QUEUE = 2000       # periods of telemetry waiting for the telemetry thread (then the oldest are dropped)
 LOOP_TOPIC_PERIOD = 0.02     # s: the loop topic at 50 Hz ("full rate or as the service chooses", docs/telemetry.md)
+PHASE_CHECK = 200            # periods between checks of the loop's phase against the vehicle's telemetry
+PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
 STATUS_PERIOD = 0.5          # s between periodic status samples
 
 
@@ -223,6 +225,11 @@ class OffboardService:
         self.sysid: int | None = config.sysid
         self.plan_vehicle_time = math.nan   # the vehicle's clock when the current plan started
         self._ground_start = False          # the current plan started on the ground and has not lifted yet
+        self._phase_samples: list = []
+        self._phase_watch = False
+        self._phase_checked = 0
+        self.phase_median = math.nan
+        self.realignments = 0
         self.compid = 1
 
     # --- building blocks ----------------------------------------------------------------------------------------
@@ -389,6 +396,9 @@ class OffboardService:
         self._t_att = None
         self._wait_for(lambda: self._t_att is not None, 2.0)
         t0 = (self._t_att + self.config.phase) if self._t_att is not None else None
+        # the phase is watched where the vehicle's telemetry runs on the loop's own rate: the built-in sim (a real
+        # autopilot streams ATTITUDE at its own rate, where "the time since the newest ATTITUDE" has no phase)
+        self._phase_watch = self.autopilot is not None and self.autopilot.kind == "sim"
         self.loop = FixedRateLoop(self.config.rate, self._step, name=f"offboard-{self.config.name}",
                                   window=self.config.loop_window)
         self.loop.start(t0=t0)
@@ -478,6 +488,8 @@ class OffboardService:
             stale = st is None or self.assembler.stale(now, self.watchdog.stale_after)
             arrival = self.assembler.used_arrival
         tick.mark("state")
+        if self._phase_watch and self._t_att is not None:
+            self._watch_phase(tick)
         while self._pending:
             action = self._pending.popleft()
             try:
@@ -535,6 +547,29 @@ class OffboardService:
             return mode
         comp = getattr(self.controller, "compensator", None)
         return "hold" if getattr(comp, "name", "none") != "none" else "reset-at-liftoff"
+
+    def _watch_phase(self, tick: LoopTick) -> None:
+        """Keep the grid `phase` after the vehicle's ATTITUDE. The vehicle runs its own fixed-rate loop; when it
+        stalls and re-synchronises (a busy machine, a process starting) or its clock drifts, our setpoints can land
+        on its control step, and the torque-level stacks fly metres off (docs/offboard-loop.md, "Phase"). Every
+        PHASE_CHECK periods: if the median time since the newest ATTITUDE left [phase / 2, T - PHASE_GUARD],
+        re-align the grid to the newest arrival + phase."""
+        since = tick.start - self._t_att
+        T = self.period
+        if 0.0 <= since < 2.0 * T:
+            self._phase_samples.append(since % T)
+        if tick.k - self._phase_checked < PHASE_CHECK or len(self._phase_samples) < PHASE_CHECK // 2:
+            return
+        self._phase_checked = tick.k
+        med = float(np.median(self._phase_samples))
+        self._phase_samples.clear()
+        self.phase_median = med
+        lo, hi = 0.5 * self.config.phase, T - min(PHASE_GUARD, 0.3 * T)
+        if not lo <= med <= hi:
+            self.loop.realign(self._t_att + self.config.phase)
+            self.realignments += 1
+            self.event(f"loop phase re-aligned: setpoints were {med * 1e3:.2f} ms after the vehicle's ATTITUDE "
+                       f"(kept in {lo * 1e3:.2f}..{hi * 1e3:.2f} ms)", "warning")
 
     def _reset_compensator(self) -> None:
         """Start the compensator afresh at liftoff (ground_compensator="reset-at-liftoff"), or every period

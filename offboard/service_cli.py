@@ -358,6 +358,7 @@ def up_main(argv) -> int:
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="stop everything S s after the start (a first mission still flying is flown to its end)")
     ap.add_argument("--web-port", type=int, default=8080, metavar="PORT", help="web view port (default 8080)")
+    ap.add_argument("--no-web", action="store_true", help="do not start the web view")
     ap.add_argument("--api-port", type=int, default=14540, metavar="PORT",
                     help="UDP port the simulated vehicle sends to and the service listens on (default 14540)")
     _common(ap)
@@ -394,14 +395,16 @@ def up_main(argv) -> int:
                   "(offboard service)", flush=True)
             print(f"telemetry: zenoh {listen}, keys quad/{args.name}/** "
                   f"(watch with: quadstation monitor --zenoh-connect {listen})", flush=True)
-            web = _start_web(args, listen)
+            web = "off (--no-web)" if args.no_web else _start_web(args, listen, Path(tmp))
             print(f"web view: {web}", flush=True)
             if args.mission and args.mission != "none":
                 from offboard.flight import fly_mission
                 result = fly_mission(svc, args.mission, land=False, say=say)
+                ls = svc.loop.stats()
                 print(f"{args.mission} with {args.controller}: {'completed' if result.completed else result.reason};"
-                      f" RMS x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; hovering, "
-                      "Ctrl-C lands and stops", flush=True)
+                      f" RMS x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; loop "
+                      f"{ls['achieved_hz']:.1f} Hz, jitter p99 {ls['jitter_ms']['p99']:.3f} ms, "
+                      f"{ls['missed_deadlines']} missed; hovering, Ctrl-C lands and stops", flush=True)
             while time.monotonic() < end:
                 time.sleep(0.2)
                 if not sim.alive():
@@ -421,6 +424,8 @@ def up_main(argv) -> int:
                     _land_and_wait(svc, say)
                 finally:
                     svc.close()
+            for web in _WEB:
+                web.stop()
             sim.stop()
             say("stopped: simulated vehicle, offboard service" + (", web view" if _WEB else ""))
     return 0 if rc in (130, 143) else rc
@@ -429,12 +434,35 @@ def up_main(argv) -> int:
 _WEB: list = []
 
 
-def _start_web(args, endpoint: str) -> str:
-    """The web view (issue 5) when it is installed; until then say so."""
-    try:
-        from web.server import start_web  # noqa: PLC0415 - optional until the web view exists
-    except ImportError:
-        return "not built yet (the browser ground station is the next issue); use quadstation monitor"
-    handle = start_web(port=args.web_port, zenoh_connect=endpoint)
-    _WEB.append(handle)
-    return handle.url
+def _start_web(args, endpoint: str, workdir: Path) -> str:
+    """The web view in a process of its own (`quadstation web`): in this one its page updates and zenoh decoding
+    share the GIL with the control loop, and hpc-erlsm at the torque level then flew metres off (measured)."""
+    import subprocess
+
+    from sim_bridge.process import quadstation_command
+
+    log_path = workdir / "web.log"
+    out = log_path.open("w")
+    proc = subprocess.Popen([*quadstation_command(), "web", "--port", str(args.web_port), "--zenoh-connect", endpoint],
+                            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+    _WEB.append(_WebProcess(proc, out))
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end:
+        text = log_path.read_text()
+        if "web view: http" in text:
+            return text.split("web view: ", 1)[1].split()[0]
+        if proc.poll() is not None:
+            return f"failed to start ({text.strip()[-300:]})"
+        time.sleep(0.1)
+    return "did not start within 30 s"
+
+
+class _WebProcess:
+    def __init__(self, proc, out):
+        self.proc, self.out = proc, out
+
+    def stop(self) -> None:
+        from sim_bridge.process import terminate
+
+        terminate(self.proc)
+        self.out.close()
