@@ -30,16 +30,20 @@ from __future__ import annotations
 import math
 import os
 import re
+import shlex
 import shutil
+import tempfile
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 from playwright.sync_api import Browser, Locator, Page, expect, sync_playwright
+from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
+BROWSER_NICE = 15       # the browser runs below the vehicle and the service (see _niced)
 VIEWPORT = {"width": 1400, "height": 900}
 
 # viser's client throttles GUI messages at 50 ms (see the module docstring); wait a bit longer after each change.
@@ -49,6 +53,21 @@ SCENE_CANVAS = 'canvas[data-engine^="three.js"]'
 CONNECTED_ICON = "svg.tabler-icon-cloud-check"
 WEBGL_SOFTWARE_NOTICE = "#webgl-software-rendering"
 UPLOT_CANVAS = ".uplot canvas"
+
+
+def _niced(path: str) -> str:
+    """A wrapper that starts the browser at nice BROWSER_NICE. Without a GPU, Chromium renders WebGL in software
+    and took 1.25 of this machine's 2 cores at nice -8 (it raises its own threads' priority as root); the simulated
+    vehicle and the offboard loop then lost their timing and hpc-erlsm flew 4.5 m off at the torque level
+    (docs/web.md, "Speed"). The tests put the browser below them, as an operator's separate machine would."""
+    d = Path(tempfile.gettempdir()) / "quadstation-browser"
+    d.mkdir(exist_ok=True)
+    wrapper = d / "chromium-niced"
+    # as root Chromium raises its own threads to nice -8 (CAP_SYS_NICE): take that capability away first
+    drop = "setpriv --bounding-set -sys_nice " if os.geteuid() == 0 and shutil.which("setpriv") else ""
+    wrapper.write_text(f'#!/bin/sh\nexec {drop}nice -n {BROWSER_NICE} {shlex.quote(path)} "$@"\n')
+    wrapper.chmod(0o755)
+    return str(wrapper)
 
 
 @contextmanager
@@ -61,7 +80,8 @@ def open_browser() -> Iterator[Browser]:
         )
     p = sync_playwright().start()
     try:
-        browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS, headless=True, timeout=60_000)
+        browser = p.chromium.launch(executable_path=_niced(CHROMIUM), args=CHROMIUM_ARGS, headless=True,
+                                    timeout=60_000)
         try:
             yield browser
         finally:
@@ -94,8 +114,13 @@ def _dismiss_webgl_notice(page: Page) -> None:
     notice = page.locator(WEBGL_SOFTWARE_NOTICE)
     if notice.count() == 0:
         return
-    notice.locator(".mantine-Notification-closeButton").click(timeout=5_000)
-    notice.wait_for(state="detached", timeout=5_000)
+    try:
+        notice.locator(".mantine-Notification-closeButton").click(timeout=5_000)
+        notice.wait_for(state="detached", timeout=5_000)
+    except PlaywrightTimeoutError:
+        # a busy page (software WebGL on a loaded 2-core machine) may not settle the click in time: it is only a
+        # notice, so take it out of the DOM instead
+        notice.evaluate("el => el.remove()")
 
 
 def button(page: Page, label: str) -> Locator:

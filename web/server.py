@@ -46,6 +46,10 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+# seconds before the newest sample on x, not a date (uPlot's default x scale is time)
+SCALES = {"x": uplot.Scale(time=False)}
+
+
 def _series(labels: tuple[str, ...]) -> tuple:
     out = [uplot.Series(label="t (s)")]
     for i, lab in enumerate(labels):
@@ -169,25 +173,27 @@ class GroundStation:
         with gui.add_folder("Errors"):
             self.rms_md = gui.add_markdown("")
             self.p_pos = gui.add_uplot(self._empty(3), _series(("e_x", "e_y", "e_z")), title="Position error (m)",
-                                       aspect=2.0)
+                                       aspect=2.0, scales=SCALES)
             self.p_att = gui.add_uplot(self._empty(3), _series(("e_phi", "e_theta", "e_psi")),
-                                       title="Attitude error (rad)", aspect=2.0)
+                                       title="Attitude error (rad)", aspect=2.0, scales=SCALES)
             self.p_s = gui.add_uplot(self._empty(6), _series(("S_phi", "S_theta", "S_psi", "S_x", "S_y", "S_z")),
-                                     title="Sliding surfaces", aspect=2.0)
+                                     title="Sliding surfaces", aspect=2.0, scales=SCALES)
         with gui.add_folder("Compensator"):
             self.p_gamma_att = gui.add_uplot(self._empty(3), _series(("phi", "theta", "psi")),
-                                             title="Compensator estimate, attitude (rad/s^2)", aspect=2.0)
+                                             title="Compensator estimate, attitude (rad/s^2)", aspect=2.0,
+                                             scales=SCALES)
             self.p_gamma_pos = gui.add_uplot(self._empty(3), _series(("x", "y", "z")),
-                                             title="Compensator estimate, position (m/s^2)", aspect=2.0)
+                                             title="Compensator estimate, position (m/s^2)", aspect=2.0, scales=SCALES)
         with gui.add_folder("Control"):
-            self.p_u1 = gui.add_uplot(self._empty(1), _series(("u1 (N)",)), title="Thrust u1 (N)", aspect=2.5)
+            self.p_u1 = gui.add_uplot(self._empty(1), _series(("u1 (N)",)), title="Thrust u1 (N)", aspect=2.5,
+                                      scales=SCALES)
             self.p_u = gui.add_uplot(self._empty(3), _series(("u2", "u3", "u4")), title="Torques u2..u4 (N m)",
-                                     aspect=2.0)
+                                     aspect=2.0, scales=SCALES)
             self.p_omega = gui.add_uplot(self._empty(4), _series(("w1", "w2", "w3", "w4")),
-                                         title="Rotor speeds (rad/s)", aspect=2.0)
+                                         title="Rotor speeds (rad/s)", aspect=2.0, scales=SCALES)
         with gui.add_folder("Loop"):
             self.p_loop = gui.add_uplot(self._empty(2), _series(("jitter rms", "jitter max")),
-                                        title="Loop jitter (ms)", aspect=2.5)
+                                        title="Loop jitter (ms)", aspect=2.5, scales=SCALES)
             self.loop_md = gui.add_markdown("")
         with gui.add_folder("Events"):
             self.events_md = gui.add_markdown("")

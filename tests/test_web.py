@@ -1,0 +1,152 @@
+"""The browser ground station: the NED -> viser conversion by hand, and an operator's flight in a real headless
+Chromium against `quadstation up`: choose the controller (erlsm), arm, take off, start the circle, switch to
+ntsta in flight, switch the thesis sine on; everything checked through the zenoh telemetry, the plots checked to redraw,
+and a screenshot kept (tests/artifacts/web-flight.png)."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from browser import (
+    button_enabled,
+    canvas_data_url,
+    click_button,
+    open_browser,
+    open_page,
+    screenshot,
+    select_dropdown,
+    uplot_canvases,
+    wait_until,
+)
+
+from gcs.telemetry.bus import TelemetrySubscriber
+from gcs.telemetry.session import open_session
+from sim_bridge.process import free_udp_port, quadstation_command, terminate
+from web.frames import attitude_to_viser_wxyz, ned_to_viser
+from web.server import GroundStation
+
+ARTIFACTS = Path(__file__).parent / "artifacts"
+
+
+def q_rotate(q, v):
+    w, x, y, z = q
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return R @ np.asarray(v, float)
+
+
+def test_ned_to_viser_positions_and_attitudes():
+    # north stays x, east becomes -y (west is +y), down becomes -z (up is +z)
+    assert np.allclose(ned_to_viser([1.0, 2.0, -3.0]), [1.0, -2.0, 3.0])
+    # level, heading north: identity; the drawn front (+x) points north, the top (+z) up
+    assert np.allclose(attitude_to_viser_wxyz(0, 0, 0), [1, 0, 0, 0])
+    # heading east (psi = +90 deg in NED): the front points where east is drawn, -y
+    q = attitude_to_viser_wxyz(0.0, 0.0, math.pi / 2)
+    assert np.allclose(q_rotate(q, [1, 0, 0]), ned_to_viser([0, 1, 0]), atol=1e-12)
+    # nose up (theta > 0): the front rises; roll right (phi > 0): the right side (-y drawn) goes down
+    q = attitude_to_viser_wxyz(0.0, 0.3, 0.0)
+    assert q_rotate(q, [1, 0, 0])[2] == pytest.approx(math.sin(0.3))
+    q = attitude_to_viser_wxyz(0.3, 0.0, 0.0)
+    assert q_rotate(q, [0, -1, 0])[2] == pytest.approx(-math.sin(0.3))
+    # any attitude: the drawn body axes are the NED body axes converted, and non-finite is the identity
+    for ang in ([0.2, -0.4, 2.0], [-1.0, 0.5, -2.5]):
+        from web.frames import rotation_ned
+        R = rotation_ned(*ang)
+        q = attitude_to_viser_wxyz(*ang)
+        for i, e in enumerate(np.eye(3)):
+            frd_axis_drawn = ned_to_viser(e)               # the body's FRD axis i as drawn (C e_i)
+            assert np.allclose(q_rotate(q, frd_axis_drawn), ned_to_viser(R[:, i]), atol=1e-12)
+    assert np.allclose(attitude_to_viser_wxyz(math.nan, 0, 0), [1, 0, 0, 0])
+
+
+def test_binding_beyond_loopback_needs_the_flag():
+    with pytest.raises(ValueError, match="--allow-remote"):
+        GroundStation(host="0.0.0.0", port=free_udp_port(), zenoh_connect=None)
+
+
+def test_operator_flies_the_circle_from_the_browser(tmp_path):
+    ARTIFACTS.mkdir(exist_ok=True)
+    api, endpoint, web_port = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}", free_udp_port()
+    out_path = tmp_path / "up.out"
+    out = out_path.open("w")
+    proc = subprocess.Popen([*quadstation_command(), "up", "--mission", "none", "--api-port", str(api),
+                             "--zenoh-listen", endpoint, "--web-port", str(web_port), "--name", "web1"],
+                            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    session = None
+    seen: dict = {"status": None, "state": None, "events": []}
+
+    def on_sample(key, p):
+        topic = key.split("/")[-1]
+        if topic == "events":
+            seen["events"].append(p.message)
+        else:
+            seen[topic] = p
+
+    try:
+        url = None
+        end = time.monotonic() + 60
+        while time.monotonic() < end and url is None:
+            assert proc.poll() is None, out_path.read_text()[-3000:]
+            for line in out_path.read_text().splitlines():
+                if line.startswith("web view: http"):
+                    url = line.split()[2]
+            time.sleep(0.2)
+        assert url, out_path.read_text()[-3000:]
+        session = open_session("peer", connect=endpoint)
+        sub = TelemetrySubscriber(session, "quad/web1/display/*", on_sample)
+        with open_browser() as browser:
+            page = open_page(browser, url)
+            wait_until(lambda: button_enabled(page, "Arm"), 30, "the Arm button enabled (vehicle heard)")
+            # erlsm, then ntsta in flight: hpc-erlsm at the torque level loses the vehicle when a software-rendered
+            # browser shares these 2 cores (docs/web.md, "Known limits"), which is the open part of issue 5
+            select_dropdown(page, "Controller", "erlsm")
+            click_button(page, "Fly this controller")
+            click_button(page, "Arm")
+            wait_until(lambda: seen["status"] is not None and seen["status"].armed, 10, "armed")
+            click_button(page, "Take off")
+            wait_until(lambda: seen["state"] is not None and -seen["state"].X[5] > 0.95, 20, "1 m reached")
+            select_dropdown(page, "Mission", "circle")
+            click_button(page, "Start mission")
+            wait_until(lambda: seen["status"].mission == "circle", 10, "circle started")
+            time.sleep(12.0)                              # the move to its entry point, then circling
+            # tracking the circle: the position error small and the vehicle off the centre line
+            err_circling = float(np.linalg.norm(np.asarray(seen["errors"].E, float)[3:6]))
+            r_circling = math.hypot(seen["state"].X[3], seen["state"].X[4])
+            plots = uplot_canvases(page)
+            before = [canvas_data_url(plots.nth(i)) for i in range(min(plots.count(), 3))]
+            # switch in flight and switch the thesis sine on, from the page
+            select_dropdown(page, "Controller", "ntsta")
+            click_button(page, "Fly this controller")
+            wait_until(lambda: seen["status"].controller == "ntsta", 10, "controller switched")
+            click_button(page, "Apply perturbation")
+            wait_until(lambda: any("perturbation sine set" in m for m in seen["events"]), 10, "sine on")
+            time.sleep(3.0)
+            after = [canvas_data_url(plots.nth(i)) for i in range(len(before))]
+            shot = screenshot(page, ARTIFACTS / "web-flight.png")
+            status = seen["status"]
+            st = seen["state"]
+        sub.close()
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(90)
+    finally:
+        if session is not None:
+            session.close()
+        if proc.poll() is None:
+            terminate(proc)
+        out.close()
+    log = out_path.read_text()
+    assert rc == 0, log[-3000:]
+    assert status.armed and status.mode == "OFFBOARD" and not status.failsafe, status
+    assert r_circling > 0.1 and err_circling < 0.1, (r_circling, err_circling)   # on the circle, tracking it
+    assert -st.X[5] == pytest.approx(1.0, abs=0.15)
+    assert len(before) >= 3 and any(a != b for a, b in zip(before, after, strict=True))     # the plots redraw
+    assert shot.stat().st_size > 20_000
+    assert "landing the vehicle before exiting" in log and "stopped: simulated vehicle" in log
