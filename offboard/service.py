@@ -995,7 +995,8 @@ class OffboardService:
         return "timeout"
 
     def wait_disarmed(self, timeout: float) -> bool:
-        ok = self._wait_for(lambda: not self.armed, timeout, kick=False)
+        """Until the vehicle reports disarmed (True), the timeout, or the link is lost (False: nobody to wait for)."""
+        ok = self._wait_for(lambda: not self.armed or not self.link_ok, timeout, kick=False) and self.link_ok
         if ok and self.phase != "ground":
             self._after_disarm()
         return ok

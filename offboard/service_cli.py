@@ -444,7 +444,7 @@ def _start_web(args, endpoint: str, workdir: Path) -> str:
     log_path = workdir / "web.log"
     out = log_path.open("w")
     proc = subprocess.Popen([*quadstation_command(), "web", "--port", str(args.web_port), "--zenoh-connect", endpoint],
-                            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+                            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
     _WEB.append(_WebProcess(proc, out))
     end = time.monotonic() + 30.0
     while time.monotonic() < end:

@@ -72,8 +72,10 @@ class SimProcess:
         self.cmd = [*quadstation_command(), "sim", *args, "--duration", str(limit_s), "--stats", str(self.stats_path)]
         self._out = open(self.stdout_path, "wb")  # noqa: SIM115 - closed in stop()
         self._err = open(self.stderr_path, "wb")  # noqa: SIM115
+        # a session of its own: a Ctrl-C in the terminal goes to the owner only, which lands the vehicle first
+        # and then stops the simulator itself (quadstation up)
         self.proc = subprocess.Popen(self.cmd, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     cwd=ROOT)
+                                     cwd=ROOT, start_new_session=True)
         self.returncode: int | None = None
 
     def alive(self) -> bool:

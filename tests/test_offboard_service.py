@@ -247,7 +247,7 @@ def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
     out_path = tmp_path / "up.out"
     out = out_path.open("w")
     proc = subprocess.Popen([*quadstation_command(), "up", "--mission", "hover", "--api-port", str(api),
-                             "--zenoh-listen", endpoint, "--name", "upv"],
+                             "--zenoh-listen", endpoint, "--name", "upv"], start_new_session=True,
                             stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     session = None
     statuses: list = []
@@ -265,7 +265,8 @@ def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
         # quadstation monitor, a separate process, sees the vehicle with its controller and loop figures
         mon = subprocess.run([*quadstation_command(), "monitor", "--zenoh-connect", endpoint, "--once", "--wait", "2"],
                              capture_output=True, text=True, timeout=60)
-        proc.send_signal(signal.SIGINT)
+        # Ctrl-C in a terminal: SIGINT to the whole foreground process group, the simulator and the web view too
+        os.killpg(proc.pid, signal.SIGINT)
         rc = proc.wait(60)
     finally:
         if session is not None:
@@ -278,7 +279,7 @@ def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
     assert "hover with hpc-erlsm: completed" in log, log[-3000:]
     assert any(p.armed and p.mode == "OFFBOARD" and p.controller == "hpc-erlsm" for p in statuses), statuses[-3:]
     assert rc == 0, log[-3000:]
-    assert "landing the vehicle before exiting" in log and "disarmed" in log
+    assert "landing the vehicle before exiting" in log and "disarmed" in log and "link lost" not in log, log[-3000:]
     assert "stopped: simulated vehicle, offboard service" in log
     assert mon.returncode == 0, mon.stderr
     row = next(line for line in mon.stdout.splitlines() if line.strip().startswith("upv"))
