@@ -43,7 +43,7 @@ def fly_mission(svc: OffboardService, mission, *, duration: float | None = None,
         return FlightResult(False, f"mission refused: {why}", status=svc.status())
     plan = svc.plan
     say(f"{why}: {plan.length:.1f} s with {svc.controller_name}")
-    wall_budget = plan.length * (1.0 if svc.config.lockstep else 1.0) + 30.0
+    wall_budget = plan.length + 30.0          # wall s: lockstep runs faster than real time, never slower
     outcome = svc.wait_plan_done(wall_budget, progress=lambda p: say(f"mission {p * 100:5.1f} %  "
                                                                        f"|E| {_err_text(svc)}"))
     rms, mission_s = svc.rms.value(), svc.rms.n * svc.period

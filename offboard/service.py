@@ -40,6 +40,7 @@ from gcs.commands import CommandError, CommandTimeout
 from gcs.link import Link, LinkError, LinkEvent, connect
 from gcs.link import M as mavlink2
 from gcs.params import ParamClient, ParamError
+from gcs.telemetry.schemas import EventMsg, LoopMsg, StatusMsg
 from offboard.adapters import (
     AdapterConfigError,
     ArduPilotAttitudeAdapter,
@@ -255,7 +256,6 @@ class OffboardService:
             except Exception:  # noqa: BLE001 - a printer must not stop the service
                 pass
         if self._telemetry is not None:
-            from gcs.telemetry.schemas import EventMsg
             try:
                 self._telemetry.publish("events", EventMsg(t=self.t, message=message, level=level,
                                                            source="offboard"))
@@ -501,8 +501,8 @@ class OffboardService:
         if verdict is not None and verdict.action == "failsafe":
             self._fail_safe(verdict.reason)
         plan = self.plan
-        if st is not None and (plan is None or self.phase in ("ground", "armed")):
-            plan = None
+        if st is not None and self.phase in ("ground", "armed"):
+            plan = None                       # on the ground: hold the measured position (below)
         ref = plan.sample(t) if plan is not None else (
             FlightPlan.hold(t, st.X[3:6], float(st.X[2])).sample(t) if st is not None else None)
         cmd = None
@@ -608,8 +608,7 @@ class OffboardService:
             lg.Xd.append(Xd)
             lg.u.append(np.asarray(cmd.u, float).copy() if cmd is not None else np.full(4, math.nan))
             lg.in_mission.append(in_mission)
-        pub = self._telemetry
-        if pub is None:
+        if self._telemetry is None:
             return
         level = "torque" if self.adapter.level == "actuator" else (
             "position" if self.adapter.level.startswith("hold") or self.adapter.level == "position" else "attitude")
@@ -621,7 +620,7 @@ class OffboardService:
         q = self._tq
         if len(q) == q.maxlen:
             self.telemetry_dropped += 1
-        q.append((t, st, ref, cmd, level, limits, "" if comp == "none" else comp, E, self.rms.value(),
+        q.append((t, st, ref, cmd, level, limits, "" if comp == "none" else comp, Xd, E, self.rms.value(),
                   plan.name if plan is not None else ""))
         self._tq_ready.set()
 
@@ -632,10 +631,10 @@ class OffboardService:
             self._tq_ready.wait(0.1)
             self._tq_ready.clear()
             while q:
-                t, st, ref, cmd, level, limits, comp, E, rms, mission = q.popleft()
+                t, st, ref, cmd, level, limits, comp, Xd, E, rms, mission = q.popleft()
                 try:
                     for topic, payload in period_payloads(t, st, ref, cmd, level=level, limits=limits,
-                                                          compensator=comp, E=E, rms=rms, mission=mission,
+                                                          compensator=comp, Xd=Xd, E=E, rms=rms, mission=mission,
                                                           time_source=source):
                         pub.publish(topic, payload)
                     if t - self._last_loop_pub >= LOOP_TOPIC_PERIOD:
@@ -648,7 +647,6 @@ class OffboardService:
                     log.debug("telemetry failed: %s", exc)
 
     def _publish_loop(self, t: float) -> None:
-        from gcs.telemetry.schemas import LoopMsg
         loop = self.loop
         if loop is None or loop.last_tick is None:
             return
@@ -679,7 +677,6 @@ class OffboardService:
         return False
 
     def publish_status(self) -> None:
-        from gcs.telemetry.schemas import StatusMsg
         if self._telemetry is None:
             return
         self._last_status = self.t
@@ -756,8 +753,6 @@ class OffboardService:
                 done.set()
 
         self._pending.append(run)
-        if self.config.lockstep:
-            return done.wait(timeout)
         return done.wait(timeout)
 
     def arm(self, *, timeout: float = 120.0, retry: float = 1.0,

@@ -46,6 +46,14 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quiet", action="store_true", help="print only errors and the result")
 
 
+def _failure(prog: str, exc: Exception) -> int:
+    """Print the reason; bad configuration exits 2, a failed flight 1."""
+    from offboard.service import ConfigError
+
+    print(f"quadstation {prog}: {exc}", file=sys.stderr)
+    return EXIT_CONFIG if isinstance(exc, ConfigError) else EXIT_FAILED
+
+
 def _say(quiet: bool):
     def say(msg: str) -> None:
         if not quiet:
@@ -62,7 +70,7 @@ def _printer(quiet: bool):
     return on_event
 
 
-def _preflight(args, prog: str):
+def _preflight(args):
     """Validate what can be validated before any connection: controller, vehicle, mission. ConfigError."""
     from offboard.controllers.registry import available
     from offboard.model.vehicle import load_vehicle
@@ -126,7 +134,7 @@ def offboard_main(argv) -> int:
 
     say = _say(args.quiet)
     try:
-        _preflight(args, "offboard")
+        _preflight(args)
         cfg = ServiceConfig(connect=args.connect, controller=args.controller, vehicle=args.vehicle, rate=args.rate,
                             level=args.level, name=args.name, sysid=args.sysid, lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
@@ -157,12 +165,8 @@ def offboard_main(argv) -> int:
                 "mission": args.mission, "mission_s": result.mission_s,
                 "rms": dict(zip(AXES, map(float, result.rms), strict=True)), "loop": _loop_stats(svc)}, indent=1))
         rc = EXIT_OK if result.completed and not svc.armed else EXIT_FAILED
-    except ConfigError as exc:
-        print(f"quadstation offboard: {exc}", file=sys.stderr)
-        rc = EXIT_CONFIG
-    except ServiceError as exc:
-        print(f"quadstation offboard: {exc}", file=sys.stderr)
-        rc = EXIT_FAILED
+    except (ConfigError, ServiceError) as exc:
+        rc = _failure("offboard", exc)
     except (KeyboardInterrupt, Stopped) as stop:
         rc = 130 if isinstance(stop, KeyboardInterrupt) else 143
         signal.signal(signal.SIGINT, signal.SIG_IGN)      # the landing is not interrupted twice
@@ -203,7 +207,7 @@ def trial_main(argv) -> int:
     from offboard.sim_perturbations import PerturbationError, parse_perturbation
 
     try:
-        _preflight(args, "trial")
+        _preflight(args)
         perturbations = [parse_perturbation(p) for p in args.perturbation]
     except (ConfigError, PerturbationError) as exc:
         print(f"quadstation trial: {exc}", file=sys.stderr)
@@ -220,12 +224,8 @@ def trial_main(argv) -> int:
                             level=args.level, telemetry=args.telemetry, zenoh_connect=args.zenoh_connect,
                             offline=args.lockstep and not args.no_offline, say=say)
             results.append(res)
-    except ConfigError as exc:
-        print(f"quadstation trial: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    except ServiceError as exc:
-        print(f"quadstation trial: {exc}", file=sys.stderr)
-        return EXIT_FAILED
+    except (ConfigError, ServiceError) as exc:
+        return _failure("trial", exc)
     except (KeyboardInterrupt, Stopped):
         print("quadstation trial: stopped", file=sys.stderr)
         return 130
@@ -319,6 +319,7 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
     from dataclasses import replace
 
     from offboard.controllers.registry import make_controller
+    from offboard.model.rotation import wrap_angle
     from offboard.model.vehicle import load_vehicle
     from offboard.service import load_mission
     from sim_bridge.perturbations import InputSine, PerturbationSet
@@ -339,7 +340,7 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
     lg = simulate(ctrl, ref, duration=max(duration - 1.0 / rate, 1.0 / rate),
                   perturbations=PerturbationSet(items, seed=settings.seed))
     E = lg.X - lg.Xd
-    E[:, 2] = (E[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    E[:, 2] = wrap_angle(E[:, 2])
     rms = np.sqrt(np.mean(E ** 2, axis=0))
     return {"rms": dict(zip(AXES, map(float, rms), strict=True)), "wall_s": time.perf_counter() - wall0,
             "diverged": lg.diverged, "agrees": agreement(trial_rms, rms),
@@ -370,7 +371,7 @@ def up_main(argv) -> int:
 
     say = _say(args.quiet)
     try:
-        _preflight(args, "up")
+        _preflight(args)
     except ConfigError as exc:
         print(f"quadstation up: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -409,12 +410,8 @@ def up_main(argv) -> int:
                 time.sleep(0.2)
                 if not sim.alive():
                     raise ServiceError(f"the simulated vehicle stopped\n{sim.log()}")
-        except ConfigError as exc:
-            print(f"quadstation up: {exc}", file=sys.stderr)
-            rc = EXIT_CONFIG
-        except ServiceError as exc:
-            print(f"quadstation up: {exc}", file=sys.stderr)
-            rc = EXIT_FAILED
+        except (ConfigError, ServiceError) as exc:
+            rc = _failure("up", exc)
         except (KeyboardInterrupt, Stopped) as stop:
             rc = 130 if isinstance(stop, KeyboardInterrupt) else 143
             signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -2,7 +2,9 @@
 Vectors are passed as numpy arrays (the encoder writes them directly); decoded payloads carry lists.
 
     rms = RunningRms()                          # per-channel RMS of E since the mission started
-    msgs = period_payloads(t, state, ref, cmd, level=..., limits=..., compensator=..., rms=rms)
+    Xd = desired_vector(cmd, ref); E = tracking_error(state.X, Xd); rms.add(E)
+    msgs = period_payloads(t, state, ref, cmd, level=..., limits=..., compensator=..., Xd=Xd, E=E,
+                           rms=rms.value())
     for topic, payload in msgs: publisher.publish(topic, payload)
 
 Pure conversions: nothing here talks to zenoh or to the vehicle.
@@ -15,18 +17,15 @@ import math
 import numpy as np
 
 from gcs.telemetry.schemas import CompensatorMsg, ControlMsg, ErrorsMsg, ReferenceMsg, StateMsg
+from offboard.model.rotation import wrap_angle
 
 NAN6 = [math.nan] * 6
-
-
-def wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def tracking_error(X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
     """E = X - X_d with the yaw error wrapped to [-pi, pi) (docs/telemetry.md, errors)."""
     E = np.asarray(X, float) - np.asarray(Xd, float)
-    E[2] = wrap_pi(float(E[2]))
+    E[2] = float(wrap_angle(E[2]))
     return E
 
 
@@ -63,14 +62,14 @@ def desired_vector(cmd, ref) -> np.ndarray:
     return Xd
 
 
-def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str], compensator: str,
+def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str], compensator: str, Xd: np.ndarray,
                     E: np.ndarray, rms: np.ndarray, mission: str = "", time_source: str = "wall") -> list:
-    """[(topic, payload)] for state, reference, control, compensator and errors of one period."""
+    """[(topic, payload)] for state, reference, control, compensator and errors of one period; Xd and E as the
+    loop computed them (desired_vector, tracking_error)."""
     out = [("state", StateMsg(t=t, X=state.X, Xdot=state.Xdot, time_source=time_source))]
     sig = cmd.signals if cmd is not None else {}
     xd_dot = sig.get("Xd_dot")
     xd_ddot = sig.get("Xd_ddot")
-    Xd = desired_vector(cmd, ref)
     vel6 = np.concatenate([np.asarray(xd_dot, float)[0:3] if xd_dot is not None else [0.0, 0.0, ref.yaw_rate],
                            ref.vel])
     acc6 = np.concatenate([np.asarray(xd_ddot, float)[0:3] if xd_ddot is not None else [0.0, 0.0, ref.yaw_acc],

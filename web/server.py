@@ -18,6 +18,7 @@ import math
 import sys
 import threading
 import time
+from collections import deque
 
 import numpy as np
 import viser
@@ -73,7 +74,7 @@ class GroundStation:
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host, self.port = host, self.server.get_port()
         self.updates = {"scene": 0, "plots": 0}
-        self.commands: list[tuple[str, dict, bool, str]] = []     # (name, request, ok, message), newest last
+        self.commands: deque = deque(maxlen=200)    # (name, request, ok, message), newest last
         self._nodes: dict[str, dict] = {}
         self._stop = threading.Event()
         self._build_scene()
@@ -263,18 +264,17 @@ class GroundStation:
                 modal.close()
 
     def _on_perturb(self, event) -> None:
-        sent = 0
         amp = float(self.sine_amp.value)
         if amp > 0:
-            sent += self._send(event, "perturbation", {"name": "sine", "params": {
+            self._send(event, "perturbation", {"name": "sine", "params": {
                 "frac": amp / 100.0, "hz": float(self.sine_hz.value)}})
         if float(self.wind_n.value) != 0.0:
-            sent += self._send(event, "perturbation", {"name": "wind", "params": {"n": float(self.wind_n.value)}})
+            self._send(event, "perturbation", {"name": "wind", "params": {"n": float(self.wind_n.value)}})
         if float(self.payload.value) != 1.0:
-            sent += self._send(event, "perturbation", {"name": "payload",
+            self._send(event, "perturbation", {"name": "payload",
                                                        "params": {"mass": float(self.payload.value)}})
         if self.noise.value:
-            sent += self._send(event, "perturbation", {"name": "noise", "params": {"on": 1}})
+            self._send(event, "perturbation", {"name": "noise", "params": {"on": 1}})
 
     # --- updates --------------------------------------------------------------------------------------------------
     def _update_controls(self) -> None:
