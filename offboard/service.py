@@ -72,6 +72,10 @@ UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_
 TELEMETRY_QUEUE = 2000       # periods of telemetry waiting for the telemetry thread (then the oldest are dropped)
 LOOP_TOPIC_PERIOD = 0.02     # s: the loop topic at 50 Hz ("full rate or as the service chooses", docs/telemetry.md)
 PHASE_CHECK = 200            # periods between checks of the loop's phase against the vehicle's telemetry
+SENT_RING = 8                # setpoints remembered to match the vehicle's applied-input report against
+REPORT_MATCH_S = 0.0005      # s: a report belongs to the measurement of the same vehicle time (ms stamps)
+CLOCK_RESET_S = 1.0          # s: a vehicle clock that went back this far restarted (the measurement is new)
+CONTROLS_MATCH = 2e-6        # controls equal after the float32 round trip through MAVLink
 PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
 STATUS_PERIOD = 0.5          # s between periodic status samples
 
@@ -110,6 +114,8 @@ class ServiceConfig:
     link_timeout: float = 3.0              # s without HEARTBEAT -> link lost
     liftoff_reset: bool = True             # treat the compensators at liftoff (OffboardService._reset_compensator)
     ground_compensator: str = "auto"       # "reset-at-liftoff", "hold" (zero until liftoff), auto (_ground_mode)
+    measurement_sync: bool = True          # built-in sim, real time: one law step per new measurement, and the
+                                           # compensators told the input the vehicle applied (docs/offboard-loop.md)
 
     def validate(self) -> None:
         try:
@@ -232,6 +238,14 @@ class OffboardService:
         self.phase_median = math.nan
         self.realignments = 0
         self.compid = 1
+        # measurement sync (built-in sim, real time; docs/offboard-loop.md, "Measurement sync")
+        self._sync = False
+        self._ctl_vt = -math.inf            # vehicle time of the measurement the controller last used
+        self._last_msgs = None              # the setpoint last sent, sent again in a period without a new measurement
+        self._applied_report = None         # (vehicle time s, controls[0:4]) of the newest ACTUATOR_CONTROL_TARGET
+        self._sent: deque = deque(maxlen=SENT_RING)   # (controls as float32, u) of the setpoints last sent
+        self.repeats = 0                    # periods without a new measurement
+        self.input_corrections = 0          # periods whose applied input differed from the one the law computed
 
     # --- building blocks ----------------------------------------------------------------------------------------
     def _build_controller(self, name: str):
@@ -295,6 +309,8 @@ class OffboardService:
         self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
                    f"{self.controller_name} at {cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
         self.link.subscribe(("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"), self._on_state, sysid=self.sysid)
+        if self._reports_applied() and cfg.measurement_sync:
+            self.link.subscribe(("ACTUATOR_CONTROL_TARGET",), self._on_applied, sysid=self.sysid)
         self._request_streams()
         if cfg.telemetry:
             self._open_telemetry()
@@ -360,6 +376,8 @@ class OffboardService:
         hz = float(self.config.rate)
         used = ((mavlink2.MAVLINK_MSG_ID_ODOMETRY,) if self.config.lockstep else
                 (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
+        if self._reports_applied() and self.config.measurement_sync:
+            used += (mavlink2.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET,)
         unused = [m for m in (mavlink2.MAVLINK_MSG_ID_ODOMETRY, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                               mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED) if m not in used]
         unused += UNUSED_STREAMS
@@ -399,6 +417,8 @@ class OffboardService:
         # the phase is watched where the vehicle's telemetry runs on the loop's own rate: the built-in sim (a real
         # autopilot streams ATTITUDE at its own rate, where "the time since the newest ATTITUDE" has no phase)
         self._phase_watch = self.autopilot is not None and self.autopilot.kind == "sim"
+        # and there, each period's measurement is one of the vehicle's control periods: sync on it
+        self._sync = self._phase_watch and self.config.measurement_sync
         self.loop = FixedRateLoop(self.config.rate, self._step, name=f"offboard-{self.config.name}",
                                   window=self.config.loop_window)
         self.loop.start(t0=t0)
@@ -442,6 +462,17 @@ class OffboardService:
             self._t_att = now
         if self.config.lockstep and used and kind == "ODOMETRY" and self.phase != "connecting":
             self._lockstep_period(msg.time_usec)
+
+    def _reports_applied(self) -> bool:
+        """The built-in sim in real time at the torque level reports the input it held each period
+        (ACTUATOR_CONTROL_TARGET, the controls of the setpoint it applied; docs/offboard-loop.md)."""
+        return (not self.config.lockstep and self.autopilot is not None and self.autopilot.kind == "sim"
+                and self.adapter is not None and self.adapter.level == "actuator")
+
+    def _on_applied(self, msg) -> None:
+        report = (msg.time_usec * 1e-6, tuple(msg.controls[0:4]))
+        with self._state_lock:
+            self._applied_report = report
 
     def _link_event(self, ev: LinkEvent) -> None:
         if self.sysid is not None and ev.sysid != self.sysid:
@@ -487,6 +518,8 @@ class OffboardService:
             st = self.assembler.state(now, t=t)
             stale = st is None or self.assembler.stale(now, self.watchdog.stale_after)
             arrival = self.assembler.used_arrival
+            vt = self.assembler.measured_at()
+            report = self._applied_report
         tick.mark("state")
         if self._phase_watch and self._t_att is not None:
             self._watch_phase(tick)
@@ -506,10 +539,16 @@ class OffboardService:
         ref = plan.sample(t) if plan is not None else (
             FlightPlan.hold(t, st.X[3:6], float(st.X[2])).sample(t) if st is not None else None)
         cmd = None
+        repeat = False
         if stale or ref is None:
             msgs = self.adapter.hold(st, "state stale")[0]
         elif self.failsafe:
             msgs = self.adapter.hold(st, f"failsafe: {self.failsafe}")[0]
+        elif self._sync and self._ctl_vt - CLOCK_RESET_S < vt <= self._ctl_vt and self._last_msgs is not None:
+            # no new measurement since the last period: the law would difference a zero interval and the
+            # compensators would read a zero acceleration; send the same setpoint again and wait for the next one
+            msgs, repeat = self._last_msgs, True
+            self.repeats += 1
         else:
             if self._ground_start and self.origin is not None:
                 # before the step, so that its estimate comes from a fresh compensator (see _reset_compensator)
@@ -517,7 +556,13 @@ class OffboardService:
                 if lifted or self._ground_mode() == "hold":
                     self._reset_compensator()
                 self._ground_start = not lifted
-            cmd = self._control(t, st, ref)
+            if self._sync:
+                self._ctl_vt = vt
+                if flying:
+                    self._correct_applied(vt, report)
+                cmd = self._control(t, State(vt, st.X, st.Xdot), ref)
+            else:
+                cmd = self._control(t, st, ref)
             tick.mark("controller")
             msgs = self.adapter.setpoint(cmd, st, ref)
             clipped = bool(getattr(self.adapter.report, "clipped", ()))
@@ -527,15 +572,49 @@ class OffboardService:
                 self._fail_safe(v2.reason)
                 msgs = self.adapter.hold(st, f"failsafe: {self.failsafe}")[0]
         self._send(msgs)
+        if self._sync and not repeat:
+            self._last_msgs = msgs
+            self._remember_sent(cmd)
         tick.mark("send")
         if arrival is not None:
             tick.value("latency", time.monotonic() - arrival)
         if plan is not None and self.phase in ("takeoff", "mission") and plan.done(t) and not self.failsafe:
             self.phase = "hover"
             self.event(f"{plan.kind} {plan.name} complete" if plan.kind == "mission" else "takeoff complete")
-        if st is not None and ref is not None:
+        if st is not None and ref is not None and not repeat:
             self._record(t, st, ref, cmd, plan)
         tick.mark("telemetry")
+
+    def _remember_sent(self, cmd) -> None:
+        controls = (getattr(self.adapter.report, "values", None) or {}).get("controls")
+        if controls is None:
+            self._sent.clear()            # a hold or another level: nothing to match a report against
+            return
+        self._sent.append((np.asarray(controls, np.float32), None if cmd is None else np.asarray(cmd.u, float)))
+
+    def _correct_applied(self, vt: float, report) -> None:
+        """Tell the controller which input the vehicle held over the last measured period when it was not the
+        one the last step computed: that setpoint arrived after the vehicle's control step (it was applied one
+        period late, or overwritten). HPC, TLUC and TDE pair the measured acceleration with the input; paired
+        with the wrong one, the difference of two setpoints reads as a perturbation and is fed back."""
+        if report is None or not self._sent or abs(report[0] - vt) > REPORT_MATCH_S:
+            return
+        reported = np.asarray(report[1], np.float32)
+        if np.all(np.abs(reported - self._sent[-1][0]) <= CONTROLS_MATCH):
+            return                              # the last setpoint was applied: the record is right
+        u = None
+        for controls, u_sent in reversed(self._sent):
+            if u_sent is not None and np.all(np.abs(reported - controls) <= CONTROLS_MATCH):
+                u = u_sent                      # an earlier setpoint, exactly as the law computed it
+                break
+        if u is None:                           # not one of ours (a hold, a clip): the reported controls
+            lim = self.adapter.limits
+            c = reported.astype(float)
+            u = np.array([c[3] * lim[0], c[0] * lim[1], c[1] * lim[2], c[2] * lim[3]])
+        self.input_corrections += 1
+        self.controller.applied_input(u)
+        if self._switch is not None:
+            self._switch.old.applied_input(u)
 
     def _ground_mode(self) -> str:
         """auto: "hold" for TLUC, "reset-at-liftoff" for the others, as measured in lockstep trials on the circle
@@ -667,7 +746,7 @@ class OffboardService:
             jitter=float(np.sqrt(np.mean(recent ** 2))) if recent.size else math.nan,
             jitter_max=float(recent.max()) if recent.size else math.nan, missed=loop.missed,
             iterations=loop.ticks, compute=(prev[-1][1] - lt.start) if prev else math.nan, stages=stages,
-            latency=lat[0] if lat else math.nan))
+            latency=lat[0] if lat else math.nan, repeats=self.repeats, input_corrections=self.input_corrections))
 
     def _status_changed(self) -> bool:
         key = (self.phase, self.failsafe, self.armed, self.mode, self.controller_name, self.link_ok)

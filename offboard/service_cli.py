@@ -180,8 +180,10 @@ def _loop_stats(svc) -> dict:
     if svc.loop is None:
         return {"lockstep_periods": svc.ticks}
     s = svc.loop.stats()
-    return {k: s[k] for k in ("achieved_hz", "jitter_ms", "max_jitter_ms", "missed_deadlines", "missed_fraction",
-                              "values_ms", "compute_ms")}
+    out = {k: s[k] for k in ("achieved_hz", "jitter_ms", "max_jitter_ms", "missed_deadlines", "missed_fraction",
+                             "values_ms", "compute_ms")}
+    out["repeats"], out["input_corrections"] = svc.repeats, svc.input_corrections
+    return out
 
 
 # --- quadstation trial ---------------------------------------------------------------------------------------------
@@ -265,7 +267,7 @@ def agreement(trial_rms, offline_rms) -> bool:
 
 def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, perturbations=(), seed=0,
               vehicle="rolling-spider", rate=200.0, level="auto", telemetry=False, zenoh_connect=None,
-              offline=False, say=print) -> dict:
+              offline=False, measurement_sync=True, say=print) -> dict:
     """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict."""
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
@@ -288,7 +290,7 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
         try:
             cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, vehicle=vehicle, rate=rate,
                                 level=level, lockstep=lockstep, telemetry=telemetry, zenoh_connect=zenoh_connect,
-                                keep_log=True)
+                                keep_log=True, measurement_sync=measurement_sync)
             svc = OffboardService(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
             try:
                 svc.start()
@@ -405,7 +407,9 @@ def up_main(argv) -> int:
                 print(f"{args.mission} with {args.controller}: {'completed' if result.completed else result.reason};"
                       f" RMS x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; loop "
                       f"{ls['achieved_hz']:.1f} Hz, jitter p99 {ls['jitter_ms']['p99']:.3f} ms, "
-                      f"{ls['missed_deadlines']} missed; hovering, Ctrl-C lands and stops", flush=True)
+                      f"{ls['missed_deadlines']} missed, {svc.repeats} periods without a new measurement, "
+                      f"{svc.input_corrections} applied-input corrections; hovering, Ctrl-C lands and stops",
+                      flush=True)
             while time.monotonic() < end:
                 time.sleep(0.2)
                 if not sim.alive():

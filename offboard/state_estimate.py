@@ -166,6 +166,14 @@ class StateAssembler:
         self.used_oldest_arrival = min(att.received, pos.received)
         return State(float(now if t is None else t), X, Xdot)
 
+    def measured_at(self) -> float:
+        """The vehicle's time (s) of the older of the two samples a state() is built from (-inf before both):
+        a state is new when this moved on."""
+        att, pos = self.sources["attitude"], self.sources["position"]
+        if att is None or pos is None:
+            return -math.inf
+        return min(att.vehicle_time, pos.vehicle_time)
+
     def latency(self, t_sent: float) -> float:
         """Seconds from the arrival of the newest message used by the last state() to t_sent."""
         return math.nan if self.used_arrival is None else t_sent - self.used_arrival

@@ -175,7 +175,7 @@ class LoopMsg(Payload):
     """quad/<vehicle>/loop: fixed-rate loop health (all times in seconds)."""
 
     schema: ClassVar[str] = "loop"
-    version: ClassVar[str] = "1.0"
+    version: ClassVar[str] = "1.1"
     t: float
     period: float  # s, nominal control period (thesis tau = 0.005)
     dt: float = NAN  # s, last measured period
@@ -187,6 +187,8 @@ class LoopMsg(Payload):
     compute_max: float = NAN  # s, max compute time over the recent window
     stages: dict[str, float] = field(default_factory=dict)  # s per stage of the last period
     latency: float = NAN  # s, state message arrival -> setpoint sent
+    repeats: int = 0  # cumulative periods with no new measurement (the last setpoint was sent again), 1.1
+    input_corrections: int = 0  # cumulative periods whose input the vehicle reported applied differently, 1.1
 
 
 @dataclass

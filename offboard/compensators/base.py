@@ -62,6 +62,12 @@ class Compensator:
     def record(self, rec: StepRecord) -> None:
         pass
 
+    def applied(self, U_model: np.ndarray) -> None:
+        """The vehicle reports that the input held over the last recorded period was U_model (what the rotors
+        gave, [u2..u4, u1 ux, u1 uy, u1]), not the one recorded: a setpoint that arrived late was applied a
+        period later, or one was overwritten before it was applied. Compensators that pair a measured
+        acceleration with the input ((3.11), (3.13)) correct their record; the others ignore it."""
+
     def signals(self) -> dict[str, np.ndarray]:
         """Latest estimates: 'total' and one entry per loop (each (..., 6))."""
         return self._signals

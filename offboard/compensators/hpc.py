@@ -150,7 +150,7 @@ class HierarchicalCompensator(Compensator):
 
     def estimate(self, t, X, Xdot):
         shape = np.shape(X)
-        g = self.delayed.gamma(X, Xdot)
+        g = self.delayed.gamma(X, Xdot, t)
         if g is None or self._ff_meas is None:
             zero = np.zeros(shape)
             self._signals = {"total": zero, "ffpc": zero, "fbpc": zero, "smpc": zero}
@@ -175,7 +175,15 @@ class HierarchicalCompensator(Compensator):
 
     def record(self, rec: StepRecord) -> None:
         self.delayed.record(rec)
+        self._ff_meas = self._feedforward(rec)
+
+    def applied(self, U_model: np.ndarray) -> None:
+        rec = self.delayed.applied(U_model)
+        if rec is not None and self.delayed.inputs == "applied":
+            self._ff_meas = self._feedforward(rec)
+
+    def _feedforward(self, rec: StepRecord) -> np.ndarray:
         # (3.13) at t - tau: the desired motion with the input that was sent (or given, inputs="applied")
         F_d, G_d = desired_dynamics_fg(rec, self.params)
         u = rec.U_model if self.delayed.inputs == "applied" else rec.U_cmd
-        self._ff_meas = rec.Xd_ddot - F_d - G_d * u
+        return rec.Xd_ddot - F_d - G_d * u

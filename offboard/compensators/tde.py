@@ -23,6 +23,7 @@ inputs: which U(t - tau) goes into G U on the x and y channels.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 
 import numpy as np
@@ -53,6 +54,25 @@ class DelayedPerturbation:
     def record(self, rec: StepRecord) -> None:
         self.history.append(rec)
 
+    def applied(self, U_model: np.ndarray) -> StepRecord | None:
+        """Replace the last record's applied input (Compensator.applied); returns the corrected record."""
+        if not self.history:
+            return None
+        rec = dataclasses.replace(self.history[-1], U_model=np.asarray(U_model, float).reshape(
+            np.shape(self.history[-1].U_model)))
+        self.history[-1] = rec
+        return rec
+
+    def interval(self, t: float | None, prev: StepRecord) -> float:
+        """The time the last period really lasted: tau, unless the measurement times say a measurement was
+        skipped (the service passes the vehicle's measurement time; an interval off tau by more than a quarter
+        is taken as measured). Offline every interval is tau, so the printed arithmetic is kept bit for bit."""
+        tau = self.dt
+        if t is None:
+            return tau
+        dt = float(t) - float(prev.t)
+        return dt if dt > 0.0 and abs(dt - tau) > 0.25 * tau else tau
+
     def ready(self) -> bool:
         need = 3 if self.acceleration == "printed" else (2 if self.acceleration == "position" else 1)
         return len(self.history) >= need
@@ -60,15 +80,17 @@ class DelayedPerturbation:
     def _u(self, rec: StepRecord) -> np.ndarray:
         return rec.U_model if self.inputs == "applied" else rec.U_cmd
 
-    def gamma(self, X: np.ndarray, Xdot: np.ndarray) -> np.ndarray | None:
-        """Gamma(t - tau) given the current measurement; None until enough history exists."""
+    def gamma(self, X: np.ndarray, Xdot: np.ndarray, t: float | None = None) -> np.ndarray | None:
+        """Gamma(t - tau) given the current measurement (taken at time t, if known); None until enough history
+        exists."""
         if not self.ready():
             return None
         h = self.history
         tau = self.dt
         prev = h[-1]
         if self.acceleration == "velocity":
-            acc = (Xdot - prev.Xdot) / tau
+            # the mean acceleration over the interval the input was held; the interval as measured (see interval)
+            acc = (Xdot - prev.Xdot) / self.interval(t, prev)
             gu = prev.G * self._u(prev)
         elif self.acceleration == "printed":
             acc = (h[-1].X - 2.0 * h[-2].X + h[-3].X) / tau**2
@@ -96,13 +118,16 @@ class TimeDelayEstimator(Compensator):
         self.delayed.reset()
 
     def estimate(self, t, X, Xdot):
-        g = self.delayed.gamma(X, Xdot)
+        g = self.delayed.gamma(X, Xdot, t)
         est = np.zeros(np.shape(X)) if g is None else g * self.mask
         self._signals = {"total": est, "tde": est}
         return est
 
     def record(self, rec: StepRecord) -> None:
         self.delayed.record(rec)
+
+    def applied(self, U_model: np.ndarray) -> None:
+        self.delayed.applied(U_model)
 
 
 def desired_dynamics_fg(rec: StepRecord, params: np.ndarray):

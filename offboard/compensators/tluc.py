@@ -98,7 +98,7 @@ class ThreeLoopCompensator(Compensator):
 
     def estimate(self, t, X, Xdot):
         shape = np.shape(X)
-        g = self.delayed.gamma(X, Xdot)
+        g = self.delayed.gamma(X, Xdot, t)
         if g is None:
             zero = np.zeros(shape)
             self._signals = {"total": zero, "eta1": zero, "eta2": zero, "eta3": zero}
@@ -122,3 +122,6 @@ class ThreeLoopCompensator(Compensator):
 
     def record(self, rec: StepRecord) -> None:
         self.delayed.record(rec)
+
+    def applied(self, U_model: np.ndarray) -> None:
+        self.delayed.applied(U_model)

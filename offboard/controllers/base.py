@@ -44,6 +44,11 @@ class Controller:
     def step(self, state: State, ref: ReferenceSample) -> Command:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def applied_input(self, u: np.ndarray) -> None:
+        """The vehicle reports that it held u = [u1..u4] (N, N m) over the period since the last step's
+        measurement, not the u that step returned (a late or overwritten setpoint). Stacks whose compensator
+        pairs the measured acceleration with the input correct it (SlidingModeStack); the others need not."""
+
     def finalize(self, u_raw: np.ndarray, U: np.ndarray, attitude: np.ndarray, tilt_limited) -> Command:
         """Guard, clip to the rotor limits, and package the command (every level at once)."""
         finite = np.isfinite(u_raw).all(axis=-1) & np.isfinite(attitude).all(axis=-1)

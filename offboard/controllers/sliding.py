@@ -27,7 +27,7 @@ from offboard.compensators.base import Compensator, StepRecord
 from offboard.controllers.base import Controller
 from offboard.controllers.desired_attitude import POSITION_LAWS
 from offboard.controllers.kernel import DERIVATIVE_CODES, N_CFG, N_GAINS, POSITION_LAW_CODES, stack_step
-from offboard.model.dynamics import nominal_fg
+from offboard.model.dynamics import nominal_fg, virtual_inputs
 from offboard.model.vehicle import Vehicle
 from offboard.types import Command, ReferenceSample, State
 
@@ -104,6 +104,16 @@ class SlidingModeStack(Controller):
         self.compensator.reset()
         self._n = None
         self._pending_integral = None
+        self._last_X = None
+
+    def applied_input(self, u: np.ndarray) -> None:
+        """Controller.applied_input: the compensator's last record gets the U the rotors gave with u, (2.23) at
+        the attitude measured then (what U_model is)."""
+        if self._last_X is None:
+            return
+        u = np.asarray(u, float).reshape(self._last_X.shape[:-1] + (4,))
+        if np.all(np.isfinite(u)):
+            self.compensator.applied(virtual_inputs(u, self._last_X))
 
     def set_integrals(self, v: np.ndarray) -> None:
         """Start the super-twisting integrals at v (..., 6): bumpless switching into an STA stack."""
@@ -139,6 +149,7 @@ class SlidingModeStack(Controller):
                    mixer.w2_min, mixer.w2_max, self._sta_v, self._f_pos, self._f_vel, Xd, Xd_dot, Xd_ddot, U, S,
                    R, u, omega, new_wr, U_model, limited, saturated, nonfinite, att_raw)
         self.omega_r = new_wr
+        self._last_X = X
         self.compensator.record(StepRecord(
             t=state.t, X=X, Xdot=Xdot, Xd=Xd, Xd_dot=Xd_dot, Xd_ddot=Xd_ddot, F=F, G=G, U_cmd=U,
             U_model=U_model, S=S, reach=R, gamma_hat=gamma, omega_r=omega_r,

@@ -1,0 +1,128 @@
+"""Measurement sync and the applied-input report (docs/offboard-loop.md, "Measurement sync").
+
+Over a real-time link two things go wrong that never happen offline: a setpoint arrives after the vehicle's
+control step (the vehicle holds the previous one a period longer), and a period starts before the newest
+measurement arrived. HPC, TLUC and TDE pair the measured acceleration of each period with its input ((3.11),
+(3.13)); paired with the wrong input, or with a zero-length interval, the error is fed back as a perturbation.
+These offline flights impose both at a known rate against the truth plant and fly hpc-erlsm with and without
+the corrections the service makes; tests/test_offboard_service.py flies the same over MAVLink."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from offboard.compensators.base import StepRecord
+from offboard.compensators.tde import DelayedPerturbation
+from offboard.controllers.registry import make_controller
+from offboard.model.dynamics import virtual_inputs
+from offboard.model.vehicle import load_vehicle
+from offboard.references.registry import make_reference
+from offboard.types import State
+from sim_bridge.plant import TruthPlant
+
+RATE = 0.1          # a tenth of the periods disturbed: a loaded machine was measured at 1-2 %
+
+
+def _fly(kind: str, corrected: bool, seed: int, stack: str = "hpc-erlsm", duration: float = 10.0):
+    """The circle with `kind` ("late": the setpoint of a disturbed period is applied a period late; "missed":
+    a disturbed period sees no new measurement). corrected: what the service does (applied_input for a late
+    setpoint; for a missed measurement, no law step, the last setpoint held, the next step stamped with its
+    measurement's time). Returns the position RMS (m), or None if the flight left 50 m."""
+    vehicle = load_vehicle("rolling-spider")
+    ctrl, ref = make_controller(stack, vehicle), make_reference("circle")
+    plant = TruthPlant(vehicle, initial_state=np.r_[np.zeros(3), ref.start, np.zeros(6)])
+    rng = np.random.default_rng(seed)
+    dt = ctrl.dt
+    ctrl.reset(State(0.0, plant.X.copy(), plant.Xdot.copy()))
+    u_last = applied_prev = X = Xdot = None
+    t_meas, errors = 0.0, []
+    for k in range(int(round(duration / dt))):
+        t = k * dt
+        disturbed = rng.random() < RATE
+        if kind == "late":
+            X, Xdot, t_meas = plant.X.copy(), plant.Xdot.copy(), t
+            if corrected and u_last is not None and not np.array_equal(applied_prev, u_last):
+                ctrl.applied_input(applied_prev)
+            u = ctrl.step(State(t, X, Xdot), ref.sample(t)).u
+            applied = u_last if (disturbed and u_last is not None) else u
+            u_last = u
+        else:
+            fresh = X is None or not disturbed
+            if fresh:
+                X, Xdot, t_meas = plant.X.copy(), plant.Xdot.copy(), t
+            if fresh or not corrected:
+                u_last = ctrl.step(State(t_meas if corrected else t, X, Xdot), ref.sample(t)).u
+            applied = u_last
+        applied_prev = np.array(applied)
+        plant.step(applied, dt)
+        errors.append(plant.X[0, 3:6] - ref.sample(t + dt).pos)
+        if not np.all(np.isfinite(plant.X)) or np.abs(plant.X[0, 3:6]).max() > 50.0:
+            return None
+    return np.sqrt(np.mean(np.square(errors), axis=0))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_late_setpoint_told_to_the_compensator_keeps_hpc_on_the_circle(seed):
+    fixed = _fly("late", True, seed)
+    raw = _fly("late", False, seed)
+    assert fixed is not None and np.all(fixed < 0.01), fixed          # measured 2-6 mm (0.4 mm undisturbed)
+    assert raw is None or raw.max() > 20 * fixed.max(), (raw, fixed)   # measured 4-19 m
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_missed_measurement_costs_a_period_not_the_vehicle(seed):
+    fixed = _fly("missed", True, seed)
+    raw = _fly("missed", False, seed)
+    assert fixed is not None and np.all(fixed < 0.1), fixed           # measured 1-6 cm at 10 % missed
+    assert raw is None or raw.max() > 20 * fixed.max(), (raw, fixed)   # measured: diverged
+
+
+def test_the_undisturbed_flight_is_unchanged_bit_for_bit_by_a_matching_report():
+    """The service reports nothing when the last setpoint was applied; and a report equal to it changes
+    nothing either (the correction replaces U_model by the same numbers)."""
+    vehicle = load_vehicle("rolling-spider")
+    a, b = make_controller("hpc-erlsm", vehicle), make_controller("hpc-erlsm", vehicle)
+    ref = make_reference("circle")
+    rng = np.random.default_rng(0)
+    X = np.r_[0.02, -0.01, 0.1, ref.start]
+    Xdot = np.zeros(6)
+    for k in range(40):
+        t = k * a.dt
+        st = State(t, X + 1e-3 * rng.standard_normal(6), Xdot + 1e-2 * rng.standard_normal(6))
+        ua = a.step(st, ref.sample(t)).u
+        ub = b.step(st, ref.sample(t)).u
+        b.applied_input(ub)
+        assert np.array_equal(ua, ub), k
+
+
+def test_virtual_inputs_are_the_kernels_U_model():
+    """applied_input rebuilds U_model with virtual_inputs (2.23); it must be the kernel's, to the bit."""
+    vehicle = load_vehicle("rolling-spider")
+    ctrl = make_controller("hpc-erlsm", vehicle)
+    X = np.array([0.05, -0.03, 0.2, 0.1, 0.2, -1.0])
+    cmd = ctrl.step(State(0.0, X, np.zeros(6)), make_reference("circle").sample(0.0))
+    rec = ctrl.compensator.delayed.history[-1]
+    assert np.array_equal(virtual_inputs(cmd.u, X), rec.U_model.reshape(6))
+
+
+def _record(t, Xdot):
+    z = np.zeros(6)
+    return StepRecord(t=t, X=z, Xdot=np.asarray(Xdot, float), Xd=z, Xd_dot=z, Xd_ddot=z, F=z, G=np.ones(6),
+                      U_cmd=z, U_model=np.full(6, 2.0), S=z, reach=z, gamma_hat=z, omega_r=np.zeros(1))
+
+
+def test_delayed_perturbation_measures_the_interval_it_was_given():
+    d = DelayedPerturbation(dt=0.005)
+    d.record(_record(1.0, np.zeros(6)))
+    now = np.full(6, 0.1)
+    # one period: (0.1 - 0) / 0.005 - G U = 20 - 2
+    assert np.allclose(d.gamma(np.zeros(6), now, 1.005), 18.0)
+    assert np.allclose(d.gamma(np.zeros(6), now, None), 18.0)
+    # a measurement skipped: the same change of rate took two periods
+    assert np.allclose(d.gamma(np.zeros(6), now, 1.010), 8.0)
+    # rounding of the stamps is not a skipped measurement
+    assert d.interval(1.0051, d.history[-1]) == 0.005
+    # the reported input replaces the recorded one
+    d.applied(np.full(6, 4.0))
+    assert np.allclose(d.gamma(np.zeros(6), now, 1.005), 16.0)
