@@ -164,6 +164,42 @@ def test_real_time_attitude_level_circle(tmp_path):
     assert np.all(r.rms[3:6] < 0.05), r.rms
 
 
+def _drop_every_20th_measurement(msg) -> bool:
+    """An rx filter: ATTITUDE and LOCAL_POSITION_NED of every 20th vehicle period never arrive (5 %)."""
+    if msg.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):
+        return (msg.time_boot_ms // 5) % 20 != 7
+    return True
+
+
+@pytest.mark.parametrize("sync", [True, False], ids=["measurement-sync", "no-sync"])
+def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
+    """5 % of the vehicle's periods lose their measurement on the way (an rx filter on the service's real link):
+    those periods find no new state. With measurement sync (the default) the service sends the last setpoint
+    again and HPC differences the real interval next time; without it HPC reads a zero acceleration and feeds
+    the whole input back as a perturbation (tests/test_measurement_sync.py has the offline arithmetic)."""
+    sim, port = start_sim(tmp_path, tag=f"sim-{sync}")
+    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", telemetry=False,
+                        measurement_sync=sync)
+    svc = OffboardService(cfg)
+    try:
+        svc.start()
+        svc.link.add_rx_filter(_drop_every_20th_measurement)
+        r = fly_mission(svc, "circle", duration=8.0, ready_timeout=30.0, say=lambda m: None)
+        repeats = svc.repeats
+    finally:
+        svc.close()
+        sim.stop()
+    print(f"\nhpc-erlsm, 5 % of measurements lost, sync={sync}: {r.reason}, RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} "
+          f"z {r.rms[5]:.4f} m, {repeats} periods repeated")
+    if sync:
+        assert r.completed, r.reason
+        assert np.all(r.rms[3:6] < 0.01), r.rms
+        assert repeats > 50, repeats              # about one period in 20 of the flight
+    else:
+        assert repeats == 0
+        assert not r.completed or np.max(r.rms[3:6]) > 0.05, (r.reason, r.rms)
+
+
 # --- link loss and service loss -----------------------------------------------------------------------------------
 def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
     sim, port = start_sim(tmp_path)
