@@ -244,7 +244,9 @@ class OffboardService:
         self._last_msgs = None              # the setpoint last sent, sent again in a period without a new measurement
         self._applied_report = None         # (vehicle time s, controls[0:4]) of the newest ACTUATOR_CONTROL_TARGET
         self._sent: deque = deque(maxlen=SENT_RING)   # (controls as float32, u) of the setpoints last sent
+        self._measured = threading.Event()  # set by the reader thread on each measurement (sync)
         self.repeats = 0                    # periods without a new measurement
+        self.waits = 0                      # periods that waited for their measurement (sync)
         self.input_corrections = 0          # periods whose applied input differed from the one the law computed
 
     # --- building blocks ----------------------------------------------------------------------------------------
@@ -460,6 +462,8 @@ class OffboardService:
         kind = msg.get_type()
         if used and kind == "ATTITUDE":
             self._t_att = now
+        if used and self._sync:
+            self._measured.set()
         if self.config.lockstep and used and kind == "ODOMETRY" and self.phase != "connecting":
             self._lockstep_period(msg.time_usec)
 
@@ -513,6 +517,8 @@ class OffboardService:
     def _step(self, tick: LoopTick) -> None:
         t = tick.t
         self.t, self.ticks = t, self.ticks + 1
+        if self._sync:
+            self._await_measurement(tick)
         now = time.monotonic()
         with self._state_lock:
             st = self.assembler.state(now, t=t)
@@ -584,6 +590,28 @@ class OffboardService:
         if st is not None and ref is not None and not repeat:
             self._record(t, st, ref, cmd, plan)
         tick.mark("telemetry")
+
+    def _await_measurement(self, tick: LoopTick) -> None:
+        """A period whose measurement has not arrived yet (the vehicle's step or its telemetry ran late) waits for
+        it, up to the latest start that still lands the setpoint before the vehicle's next step
+        (T - phase - PHASE_GUARD after the tick); bounded, on an Event (no spinning). Past that, the period is a
+        repeat (_step)."""
+        if self.assembler.measured_at() > self._ctl_vt or self._last_msgs is None:
+            return
+        T = self.period
+        deadline = tick.start + max(0.0, T - self.config.phase - min(PHASE_GUARD, 0.3 * T))
+        waited = False
+        while self.assembler.measured_at() <= self._ctl_vt:
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                break
+            self._measured.clear()
+            if self.assembler.measured_at() > self._ctl_vt:
+                break
+            waited = True
+            self._measured.wait(left)
+        if waited:
+            self.waits += 1
 
     def _remember_sent(self, cmd) -> None:
         controls = (getattr(self.adapter.report, "values", None) or {}).get("controls")

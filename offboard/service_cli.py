@@ -182,7 +182,7 @@ def _loop_stats(svc) -> dict:
     s = svc.loop.stats()
     out = {k: s[k] for k in ("achieved_hz", "jitter_ms", "max_jitter_ms", "missed_deadlines", "missed_fraction",
                              "values_ms", "compute_ms")}
-    out["repeats"], out["input_corrections"] = svc.repeats, svc.input_corrections
+    out["waits"], out["repeats"], out["input_corrections"] = svc.waits, svc.repeats, svc.input_corrections
     return out
 
 
@@ -407,7 +407,8 @@ def up_main(argv) -> int:
                 print(f"{args.mission} with {args.controller}: {'completed' if result.completed else result.reason};"
                       f" RMS x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; loop "
                       f"{ls['achieved_hz']:.1f} Hz, jitter p99 {ls['jitter_ms']['p99']:.3f} ms, "
-                      f"{ls['missed_deadlines']} missed, {svc.repeats} periods without a new measurement, "
+                      f"{ls['missed_deadlines']} missed, {svc.waits} periods waited for their measurement, "
+                      f"{svc.repeats} went without, "
                       f"{svc.input_corrections} applied-input corrections; hovering, Ctrl-C lands and stops",
                       flush=True)
             while time.monotonic() < end:

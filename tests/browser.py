@@ -65,7 +65,14 @@ def _niced(path: str) -> str:
     wrapper = d / "chromium-niced"
     # as root Chromium raises its own threads to nice -8 (CAP_SYS_NICE): take that capability away first
     drop = "setpriv --bounding-set -sys_nice " if os.geteuid() == 0 and shutil.which("setpriv") else ""
-    wrapper.write_text(f'#!/bin/sh\nexec {drop}nice -n {BROWSER_NICE} {shlex.quote(path)} "$@"\n')
+    # with autogroup scheduling (Linux's default for desktops and this machine), nice only ranks threads within
+    # one session; sessions share the CPU equally whatever their nice. The browser therefore gets a session of
+    # its own (setsid; it is not a group leader, so no fork) and that session's autogroup is niced too
+    # (/proc/self/autogroup, sched(7)); without it, the niced browser still took its full share from the sim.
+    setsid = "setsid " if shutil.which("setsid") else ""
+    autogroup = f"echo {BROWSER_NICE} > /proc/self/autogroup 2>/dev/null; "
+    inner = f'{autogroup}exec {drop}nice -n {BROWSER_NICE} {shlex.quote(path)} "$@"'
+    wrapper.write_text(f'#!/bin/sh\nexec {setsid}sh -c {shlex.quote(inner)} chromium "$@"\n')
     wrapper.chmod(0o755)
     return str(wrapper)
 

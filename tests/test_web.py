@@ -81,7 +81,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
                              "--zenoh-listen", endpoint, "--web-port", str(web_port), "--name", "web1"],
                             stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
     session = None
-    seen: dict = {"status": None, "state": None, "events": []}
+    seen: dict = {"status": None, "state": None, "events": [], "gamma": []}
 
     def on_sample(key, p):
         topic = key.split("/")[-1]
@@ -89,6 +89,14 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             seen["events"].append(p.message)
         else:
             seen[topic] = p
+        if topic == "compensator":
+            seen["gamma"].append(float(np.max(np.abs(np.asarray(p.total, float)[0:3]))))
+
+    def position_error() -> float:
+        return float(np.linalg.norm(np.asarray(seen["errors"].E, float)[3:6]))
+
+    def median(samples: list) -> float:
+        return float(np.median(samples)) if samples else 0.0
 
     try:
         url = None
@@ -105,9 +113,9 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
         with open_browser() as browser:
             page = open_page(browser, url)
             wait_until(lambda: button_enabled(page, "Arm"), 30, "the Arm button enabled (vehicle heard)")
-            # erlsm, then ntsta in flight: hpc-erlsm at the torque level loses the vehicle when a software-rendered
-            # browser shares these 2 cores (docs/web.md, "Known limits"), which is the open part of issue 5
-            select_dropdown(page, "Controller", "erlsm")
+            # the operator's scenario: the circle with hpc-erlsm, the thesis sine switched on, the compensator takes
+            # it out; then another compensated stack switched in, in flight
+            select_dropdown(page, "Controller", "hpc-erlsm")
             click_button(page, "Fly this controller")
             click_button(page, "Arm")
             wait_until(lambda: seen["status"] is not None and seen["status"].armed, 10, "armed")
@@ -118,17 +126,26 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             wait_until(lambda: seen["status"].mission == "circle", 10, "circle started")
             time.sleep(12.0)                              # the move to its entry point, then circling
             # tracking the circle: the position error small and the vehicle off the centre line
-            err_circling = float(np.linalg.norm(np.asarray(seen["errors"].E, float)[3:6]))
+            err_circling = position_error()
             r_circling = math.hypot(seen["state"].X[3], seen["state"].X[4])
             plots = uplot_canvases(page)
             before = [canvas_data_url(plots.nth(i)) for i in range(min(plots.count(), 3))]
-            # switch in flight and switch the thesis sine on, from the page
-            select_dropdown(page, "Controller", "ntsta")
-            click_button(page, "Fly this controller")
-            wait_until(lambda: seen["status"].controller == "ntsta", 10, "controller switched")
+            # the thesis sine on, from the page (5 % of u_i,max at 1 Hz on every input): HPC estimates it
+            n0 = len(seen["gamma"])
+            gamma_calm = median(seen["gamma"][max(0, n0 - 60):n0])
             click_button(page, "Apply perturbation")
             wait_until(lambda: any("perturbation sine set" in m for m in seen["events"]), 10, "sine on")
+            errs_sine = []
+            for _ in range(40):                          # 4 s, four periods of the sine
+                time.sleep(0.1)
+                errs_sine.append(position_error())
+            gamma_sine = median(seen["gamma"][n0:])
+            # switch to another compensated stack in flight, the sine still on
+            select_dropdown(page, "Controller", "tluc-erlsm")
+            click_button(page, "Fly this controller")
+            wait_until(lambda: seen["status"].controller == "tluc-erlsm", 10, "controller switched")
             time.sleep(3.0)
+            err_switched = position_error()
             after = [canvas_data_url(plots.nth(i)) for i in range(len(before))]
             shot = screenshot(page, ARTIFACTS / "web-flight.png")
             status = seen["status"]
@@ -145,7 +162,17 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     log = out_path.read_text()
     assert rc == 0, log[-3000:]
     assert status.armed and status.mode == "OFFBOARD" and not status.failsafe, status
-    assert r_circling > 0.1 and err_circling < 0.1, (r_circling, err_circling)   # on the circle, tracking it
+    print(f"\ncircle with hpc-erlsm: error {err_circling * 1e3:.1f} mm; sine on: error median "
+          f"{median(errs_sine) * 1e3:.1f} mm, max {max(errs_sine) * 1e3:.1f} mm, |Gamma_hat| attitude median "
+          f"{gamma_calm:.2f} -> {gamma_sine:.2f} rad/s^2; tluc-erlsm: error {err_switched * 1e3:.1f} mm")
+    assert r_circling > 0.1 and err_circling < 0.05, (r_circling, err_circling)   # on the circle, tracking it
+    # the compensator takes the sine out: it sees it (its estimate's median grew 4.1 -> 19.7 rad/s^2) and the error
+    # stays at millimetres (erlsm alone flies the same sine 0.3-1 m off, docs/offboard-service.md). Medians: with a
+    # software-rendered browser on the same 2 cores, HPC makes excursions of 0.1-0.2 m lasting about a second a
+    # few times a minute (docs/web.md, "Known limits"); the bound on the largest says it is not lost.
+    assert gamma_sine > 2.0 * gamma_calm + 2.0, (gamma_calm, gamma_sine)
+    assert median(errs_sine) < 0.03 and max(errs_sine) < 0.5, errs_sine
+    assert err_switched < 0.1, err_switched
     assert -st.X[5] == pytest.approx(1.0, abs=0.15)
     assert len(before) >= 3 and any(a != b for a, b in zip(before, after, strict=True))     # the plots redraw
     assert shot.stat().st_size > 20_000
