@@ -1,7 +1,7 @@
 """The browser ground station: the NED -> viser conversion by hand, and an operator's flight in a real headless
-Chromium against `quadstation up`: choose the controller (erlsm), arm, take off, start the circle, switch to
-ntsta in flight, switch the thesis sine on; everything checked through the zenoh telemetry, the plots checked to redraw,
-and a screenshot kept (tests/artifacts/web-flight.png)."""
+Chromium against `quadstation up`: choose the controller (hpc-erlsm), arm, take off, start the circle, switch the
+thesis sine on (the compensator takes it out), switch to tluc-erlsm in flight; everything checked through the
+zenoh telemetry, the plots checked to redraw, and a screenshot kept (tests/artifacts/web-flight.png)."""
 
 from __future__ import annotations
 
