@@ -40,7 +40,7 @@ from gcs.commands import CommandError, CommandTimeout
 from gcs.link import Link, LinkError, LinkEvent, connect
 from gcs.link import M as mavlink2
 from gcs.params import ParamClient, ParamError
-from gcs.telemetry.schemas import EventMsg, LoopMsg, StatusMsg
+from gcs.telemetry.schemas import EventMsg, LoopMsg, PlanMsg, StatusMsg
 from offboard.adapters import (
     AdapterConfigError,
     ArduPilotAttitudeAdapter,
@@ -78,6 +78,8 @@ CLOCK_RESET_S = 1.0          # s: a vehicle clock that went back this far restar
 CONTROLS_MATCH = 2e-6        # controls equal after the float32 round trip through MAVLink
 PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
 STATUS_PERIOD = 0.5          # s between periodic status samples
+PLAN_PERIOD = 2.0            # s between periodic plan samples (a display that joins late draws the plan)
+PLAN_POINTS = 400            # points of a plan's path on the plan topic
 
 
 class ServiceError(RuntimeError):
@@ -218,6 +220,8 @@ class OffboardService:
         self._session = None
         self._commands_server = None
         self._last_status = -math.inf
+        self._last_plan = -math.inf
+        self._plan_msg = None              # (plan, fence, PlanMsg fields), built once per plan and fence
         self._last_loop_pub = -math.inf
         self._status_key = None
         self._t_att: float | None = None
@@ -749,6 +753,8 @@ class OffboardService:
                         self._publish_loop(t)
                     if t - self._last_status >= STATUS_PERIOD or self._status_changed():
                         self.publish_status()
+                    if t - self._last_plan >= PLAN_PERIOD or self._plan_changed():
+                        self.publish_plan()
                 except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
                     self.telemetry_errors += 1
                     log.debug("telemetry failed: %s", exc)
@@ -782,6 +788,33 @@ class OffboardService:
             self._status_key = key
             return True
         return False
+
+    def _plan_changed(self) -> bool:
+        cached = self._plan_msg
+        return cached is None or cached[0] is not self.plan or cached[1] is not self.watchdog.fence
+
+    def publish_plan(self) -> None:
+        """quad/<vehicle>/plan: the plan's path (sampled so that at most PLAN_POINTS go out), a waypoint mission's
+        own waypoints, and the geofence box; built on the telemetry thread, once per plan."""
+        if self._telemetry is None:
+            return
+        plan, fence = self.plan, self.watchdog.fence
+        cached = self._plan_msg
+        if cached is None or cached[0] is not plan or cached[1] is not fence:
+            kw: dict = {"kind": "none"}
+            if plan is not None:
+                step = max(0.05, plan.length / PLAN_POINTS) if plan.kind != "hold" else 1.0
+                kw = {"kind": plan.kind, "name": plan.name, "path": plan.points(step)[:PLAN_POINTS].tolist()}
+                ref = getattr(plan, "reference", None)
+                if plan.kind == "mission" and hasattr(ref, "waypoints"):
+                    kw["waypoints"] = (np.asarray(ref.waypoints(), float) + plan.offset).tolist()
+            if fence is not None:
+                lo = fence.origin + np.array([-fence.xy, -fence.xy, -fence.up])
+                hi = fence.origin + np.array([fence.xy, fence.xy, fence.down])
+                kw["fence_min"], kw["fence_max"] = lo.tolist(), hi.tolist()
+            cached = self._plan_msg = (plan, fence, kw)
+        self._last_plan = self.t
+        self._telemetry.publish("plan", PlanMsg(t=self.t, **cached[2]))
 
     def publish_status(self) -> None:
         if self._telemetry is None:
@@ -1032,6 +1065,19 @@ class OffboardService:
         self.phase = "landing"
         self.event("landing (the autopilot's own land mode)")
         return True, "landing"
+
+    def return_home(self) -> tuple[bool, str]:
+        """Hand the vehicle to its own return-to-launch (it climbs to its return altitude, flies home and lands:
+        PX4 and the sim AUTO.RTL, ArduPilot RTL); the offboard setpoints stop mattering once it left OFFBOARD."""
+        if not self.armed:
+            return False, "not armed: nothing to return"
+        try:
+            self.mav.rtl(timeout=1.0, retries=2)
+        except (CommandError, CommandTimeout) as exc:
+            return False, f"the vehicle refused to return: {exc}"
+        self.phase = "landing"
+        self.event("returning to launch (the autopilot's own RTL), then landing")
+        return True, "returning to launch"
 
     def set_controller(self, name: str) -> tuple[bool, str]:
         if name == self.controller_name:

@@ -28,6 +28,9 @@ def command_handlers(svc) -> dict:
     def land(req):
         return _reply(svc.land())
 
+    def return_home(req):
+        return _reply(svc.return_home())
+
     def mission(req):
         if req.action == "abort":
             return _reply(svc.abort_mission())
@@ -41,5 +44,6 @@ def command_handlers(svc) -> dict:
             return _reply(svc.set_perturbation(req.name, clear=True))
         return _reply(svc.set_perturbation(req.name, dict(req.params)))
 
-    return {"arm": arm, "disarm": disarm, "takeoff": takeoff, "land": land, "mission": mission,
+    return {"arm": arm, "disarm": disarm, "takeoff": takeoff, "land": land, "return": return_home,
+            "mission": mission,
             "controller": controller, "perturbation": perturbation}

@@ -164,6 +164,48 @@ def test_real_time_attitude_level_circle(tmp_path):
     assert np.all(r.rms[3:6] < 0.05), r.rms
 
 
+def test_return_over_zenoh_flies_home_and_lands(tmp_path):
+    """cmd/return: refused on the ground with the reason; in the air the vehicle's own RTL takes it home from
+    2 m away and lands it, and it disarms."""
+    sim, port = start_sim(tmp_path)
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", name="rtl1",
+                                        zenoh_listen=endpoint))
+    session = None
+    try:
+        svc.start()
+        session = open_session("peer", connect=endpoint)
+        client = CommandClient(session, "rtl1", timeout=5.0)
+        refused = client.call("return")
+        assert not refused.ok and "not armed" in refused.message
+        assert svc.wait_service_time(0.5, timeout=10.0)
+        ok, why = svc.arm(timeout=60.0)
+        assert ok, why
+        home = svc.last_state.X[3:6].copy()
+        wp = tmp_path / "away.yaml"
+        wp.write_text("waypoints:\n  - [0, 0, -1]\n  - [2, 0, -1]\n")
+        ok, why = svc.start_mission(str(wp))
+        assert ok, why
+        assert svc.wait_plan_done(40.0) == "done"
+        away = svc.last_state.X[3:6].copy()
+        reply = client.call("return")
+        assert reply.ok, reply.message
+        end = time.monotonic() + 10
+        while svc.mode != "AUTO.RTL" and time.monotonic() < end:
+            time.sleep(0.05)
+        mode_seen = svc.mode
+        assert svc.wait_disarmed(60.0)
+        landed = svc.last_state.X[3:6].copy()
+    finally:
+        if session is not None:
+            session.close()
+        svc.close()
+        sim.stop()
+    assert mode_seen == "AUTO.RTL"
+    assert np.linalg.norm(away[0:2] - home[0:2]) > 1.5, (home, away)
+    assert np.linalg.norm(landed[0:2] - home[0:2]) < 0.3 and abs(landed[2] - home[2]) < 0.05, (home, landed)
+
+
 def _drop_every_20th_measurement(msg) -> bool:
     """An rx filter: ATTITUDE and LOCAL_POSITION_NED of every 20th vehicle period never arrive (5 %)."""
     if msg.get_type() in ("ATTITUDE", "LOCAL_POSITION_NED"):

@@ -172,8 +172,10 @@ def test_keys_and_vehicle_names():
     assert sc.cmd_key("a", "arm") == "quad/a/cmd/arm"
     assert sc.parse_key("quad/a/display/loop") == ("a", "display", "loop")
     assert sc.parse_key("quad/a/cmd/land") == ("a", "cmd", "land")
-    assert set(sc.TOPICS) == {"state", "reference", "control", "compensator", "errors", "loop", "status", "events"}
-    assert set(sc.COMMANDS) == {"arm", "disarm", "takeoff", "land", "mission", "controller", "perturbation"}
+    assert set(sc.TOPICS) == {"state", "reference", "control", "compensator", "errors", "loop", "status", "events",
+                              "plan"}
+    assert set(sc.COMMANDS) == {"arm", "disarm", "takeoff", "land", "return", "mission", "controller",
+                                 "perturbation"}
     for bad in ["", "a*", "a$b", "a?", "a#", "a/b", " a", "a b"]:
         with pytest.raises(ValueError):
             sc.validate_vehicle(bad)

@@ -26,7 +26,8 @@ from browser import (
     wait_until,
 )
 
-from gcs.telemetry.bus import TelemetrySubscriber
+from gcs.telemetry.bus import TelemetryPublisher, TelemetrySubscriber
+from gcs.telemetry.schemas import PlanMsg, StateMsg
 from gcs.telemetry.session import open_session
 from sim_bridge.process import free_udp_port, quadstation_command, terminate
 from web.frames import attitude_to_viser_wxyz, ned_to_viser
@@ -70,6 +71,38 @@ def test_ned_to_viser_positions_and_attitudes():
 def test_binding_beyond_loopback_needs_the_flag():
     with pytest.raises(ValueError, match="--allow-remote"):
         GroundStation(host="0.0.0.0", port=free_udp_port(), zenoh_connect=None)
+
+
+def test_the_plan_topic_draws_path_waypoints_and_geofence():
+    """A vehicle's plan (quad/<v>/plan, published by the service) reaches the page's scene over a real zenoh
+    session: its path as line segments, its waypoints as spheres, its geofence as a wireframe box, each in the
+    viser frame (NED -> x north, y west, z up), redrawn only when the plan changes."""
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    pub_session = open_session("peer", listen=endpoint)
+    gs = GroundStation(port=free_udp_port(), zenoh_connect=endpoint)
+    try:
+        pub = TelemetryPublisher(pub_session, "p1")
+        plan = PlanMsg(t=1.0, kind="mission", name="square", path=[[0, 0, -1], [1, 0, -1], [1, 2, -1]],
+                       waypoints=[[1, 0, -1], [1, 2, -1]], fence_min=[-50, -50, -20], fence_max=[50, 50, 1])
+        deadline = time.monotonic() + 10
+        while gs.updates["plan"] == 0 and time.monotonic() < deadline:
+            pub.publish("state", StateMsg(t=1.0, X=[0, 0, 0, 0, 0, -1], Xdot=[0] * 6))
+            pub.publish("plan", plan)
+            time.sleep(0.1)
+        assert gs.updates["plan"] == 1
+        handles = {h.name.rsplit("/", 1)[-1]: h for h in gs._nodes["p1"]["plan_handles"]}
+        assert set(handles) == {"path", "wp0", "wp1", "geofence"}
+        assert np.allclose(handles["path"].points[-1], [ned_to_viser([1, 0, -1]), ned_to_viser([1, 2, -1])])
+        assert np.allclose(handles["wp1"].position, [1, -2, 1])           # 2 m east is 2 m along -y, 1 m up is +z
+        fence = handles["geofence"]
+        assert np.allclose(fence.dimensions, [100, 100, 21]) and np.allclose(fence.position, [0, 0, 9.5])
+        for _ in range(5):                                                # the same plan again: not redrawn
+            pub.publish("plan", plan)
+            time.sleep(0.1)
+        assert gs.updates["plan"] == 1
+    finally:
+        gs.stop()
+        pub_session.close()
 
 
 def test_operator_flies_the_circle_from_the_browser(tmp_path):
@@ -124,6 +157,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             select_dropdown(page, "Mission", "circle")
             click_button(page, "Start mission")
             wait_until(lambda: seen["status"].mission == "circle", 10, "circle started")
+            wait_until(lambda: seen.get("plan") is not None and seen["plan"].name == "circle", 10, "circle plan")
             time.sleep(12.0)                              # the move to its entry point, then circling
             # tracking the circle: the position error small and the vehicle off the centre line
             err_circling = position_error()
@@ -148,6 +182,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             err_switched = position_error()
             after = [canvas_data_url(plots.nth(i)) for i in range(len(before))]
             shot = screenshot(page, ARTIFACTS / "web-flight.png")
+            plan_seen = seen["plan"]
             status = seen["status"]
             st = seen["state"]
         sub.close()
@@ -176,4 +211,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     assert -st.X[5] == pytest.approx(1.0, abs=0.15)
     assert len(before) >= 3 and any(a != b for a, b in zip(before, after, strict=True))     # the plots redraw
     assert shot.stat().st_size > 20_000
+    # the circle's whole path and the geofence box went out for the scene (drawn: test_the_plan_topic_draws_...)
+    assert plan_seen.kind == "mission" and len(plan_seen.path) > 50
+    assert np.allclose(np.subtract(plan_seen.fence_max, plan_seen.fence_min), [100, 100, 21])
     assert "landing the vehicle before exiting" in log and "stopped: simulated vehicle" in log

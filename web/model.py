@@ -59,6 +59,7 @@ class VehicleView:
         self.status = None
         self.state = None                 # the newest StateMsg
         self.reference = None
+        self.plan = None                  # the newest PlanMsg (path, waypoints, geofence)
         self.rms = np.full(6, math.nan)
         self.trail = Ring(m, 3)           # NED positions
         self.desired = Ring(m, 3)
@@ -95,6 +96,8 @@ class VehicleView:
                                              float(p.missed)])
             elif topic == "status":
                 self.status = p
+            elif topic == "plan":
+                self.plan = p
             elif topic == "events":
                 self.events.append((p.t, p.level, p.message))
 

@@ -51,6 +51,11 @@ def _is_loopback(host: str) -> bool:
 SCALES = {"x": uplot.Scale(time=False)}
 
 
+def _lighter(color: tuple[int, int, int]) -> tuple[int, int, int]:
+    """The vehicle's colour halfway to white: its planned path, beside the actual trail in the colour itself."""
+    return tuple(int(c + (255 - c) * 0.5) for c in color)
+
+
 def _series(labels: tuple[str, ...]) -> tuple:
     out = [uplot.Series(label="t (s)")]
     for i, lab in enumerate(labels):
@@ -73,7 +78,7 @@ class GroundStation:
         self.sub = TelemetrySubscriber(self.session, "quad/*/display/*", self.fleet.on_sample)
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.host, self.port = host, self.server.get_port()
-        self.updates = {"scene": 0, "plots": 0}
+        self.updates = {"scene": 0, "plots": 0, "plan": 0}
         self.commands: deque = deque(maxlen=200)    # (name, request, ok, message), newest last
         self._nodes: dict[str, dict] = {}
         self._stop = threading.Event()
@@ -115,19 +120,54 @@ class GroundStation:
         trail = sc.add_point_cloud(f"/trails/{v.name}", points=np.zeros((1, 3)), colors=c, point_size=0.012)
         desired = sc.add_point_cloud(f"/desired/{v.name}", points=np.zeros((1, 3)), colors=(120, 120, 120),
                                      point_size=0.008)
-        nodes = self._nodes[v.name] = {"root": root, "trail": trail, "desired": desired}
+        nodes = self._nodes[v.name] = {"root": root, "trail": trail, "desired": desired, "plan_key": None}
         return nodes
+
+    def _draw_plan(self, v: VehicleView, nodes: dict, plan) -> None:
+        """The plan's whole path (a thin line in the vehicle's colour), a waypoint mission's waypoints (spheres)
+        and the geofence box (wireframe), redrawn only when the plan topic says something new."""
+        key = (plan.kind, plan.name, len(plan.path), tuple(plan.path[0]) if plan.path else (),
+               tuple(plan.path[-1]) if plan.path else (), tuple(plan.fence_min), tuple(plan.fence_max),
+               len(plan.waypoints))
+        if key == nodes["plan_key"]:
+            return
+        nodes["plan_key"] = key
+        sc, base = self.server.scene, f"/plans/{v.name}"
+        for old in nodes.pop("plan_handles", []):
+            old.remove()
+        handles = []
+        path = np.asarray(plan.path, float).reshape(-1, 3)
+        path = path[np.all(np.isfinite(path), axis=1)]
+        if len(path) >= 2:
+            pv = ned_to_viser(path)
+            segments = np.stack([pv[:-1], pv[1:]], axis=1).astype(np.float32)
+            handles.append(sc.add_line_segments(f"{base}/path", segments, colors=_lighter(v.color), thickness=2.0,
+                                                thickness_units="screen"))
+        for i, w in enumerate(np.asarray(plan.waypoints, float).reshape(-1, 3)):
+            if np.all(np.isfinite(w)):
+                handles.append(sc.add_icosphere(f"{base}/wp{i}", radius=0.03, color=v.color, subdivisions=1,
+                                                position=tuple(ned_to_viser(w))))
+        lo, hi = np.asarray(plan.fence_min, float), np.asarray(plan.fence_max, float)
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            handles.append(sc.add_box(f"{base}/geofence", color=(220, 120, 40), dimensions=tuple(np.abs(hi - lo)),
+                                      wireframe=True, position=tuple(ned_to_viser(0.5 * (lo + hi))),
+                                      cast_shadow=False, receive_shadow=False))
+        nodes["plan_handles"] = handles
+        self.updates["plan"] += 1
 
     def _update_scene(self) -> None:
         for name in self.fleet.names():
             v = self.fleet.get(name)
             with v.lock:
                 st = v.state
+                plan = v.plan
                 _, trail = v.trail.ordered()
                 _, desired = v.desired.ordered()
             if st is None:
                 continue
             n = self._vehicle_nodes(v)
+            if plan is not None:
+                self._draw_plan(v, n, plan)
             X = np.asarray(st.X, float)
             if np.all(np.isfinite(X)):
                 n["root"].position = ned_to_viser(X[3:6])
@@ -155,6 +195,7 @@ class GroundStation:
             self.altitude = gui.add_number("Take-off altitude (m)", initial_value=1.0, min=0.2, max=10.0, step=0.1)
             self.b_takeoff = gui.add_button("Take off", disabled=True)
             self.b_land = gui.add_button("Land", disabled=True)
+            self.b_return = gui.add_button("Return", disabled=True)
         with gui.add_folder("Mission"):
             self.mission = gui.add_dropdown("Mission", MISSIONS, initial_value="circle")
             self.b_start = gui.add_button("Start mission", disabled=True)
@@ -211,6 +252,7 @@ class GroundStation:
         self.b_disarm.on_click(self._on_disarm)
         self.b_takeoff.on_click(lambda ev: self._send(ev, "takeoff", {"altitude": float(self.altitude.value)}))
         self.b_land.on_click(lambda ev: self._send(ev, "land", {}))
+        self.b_return.on_click(lambda ev: self._send(ev, "return", {}))
         self.b_start.on_click(lambda ev: self._send(ev, "mission", {"action": "start", "name": self.mission.value}))
         self.b_abort.on_click(lambda ev: self._send(ev, "mission", {"action": "abort"}))
         self.b_switch.on_click(lambda ev: self._send(ev, "controller", {"name": self.controller.value}))
@@ -293,6 +335,7 @@ class GroundStation:
         self.b_disarm.disabled = ro or not link_ok or not armed
         self.b_takeoff.disabled = ro or not link_ok or not armed or in_air
         self.b_land.disabled = ro or not link_ok or not armed
+        self.b_return.disabled = ro or not link_ok or not armed or not in_air
         self.b_start.disabled = ro or not link_ok or not armed
         self.b_abort.disabled = ro or not link_ok or not (st and st.mission and math.isfinite(st.progress))
         self.b_switch.disabled = ro or not link_ok

@@ -41,6 +41,8 @@ __all__ = [
     "ErrorsMsg",
     "LoopMsg",
     "StatusMsg",
+    "PlanMsg",
+    "ReturnRequest",
     "EventMsg",
     "ArmRequest",
     "DisarmRequest",
@@ -192,6 +194,28 @@ class LoopMsg(Payload):
 
 
 @dataclass
+class PlanMsg(Payload):
+    """quad/<vehicle>/plan: what the vehicle flies and where it may fly (NED, m, the local frame of `state`).
+    Published when a plan starts or ends and every 2 s, so that a display that joins late draws it too."""
+
+    schema: ClassVar[str] = "plan"
+    version: ClassVar[str] = "1.0"
+    t: float
+    kind: str = _choice("none", ("none", "hold", "takeoff", "mission"))
+    name: str = ""
+    path: list[list[float]] = field(default_factory=list)  # [x, y, z] m along the whole plan, at most 400 points
+    waypoints: list[list[float]] = field(default_factory=list)  # [x, y, z] m, a waypoint mission's own points
+    fence_min: list[float] = _vec(3, NAN, doc="geofence box, lowest [x, y, z] m (z: the ceiling, NED)")
+    fence_max: list[float] = _vec(3, NAN, doc="geofence box, highest [x, y, z] m (z: the floor)")
+
+    def check(self) -> None:
+        for label, pts in (("path", self.path), ("waypoints", self.waypoints)):
+            for i, p in enumerate(pts):
+                if len(p) != 3:
+                    raise SchemaError(f"plan: {label}[{i}] must be [x, y, z], got {p!r}")
+
+
+@dataclass
 class StatusMsg(Payload):
     """quad/<vehicle>/status: link, arming, mode, controller, mission progress, failsafe."""
 
@@ -253,6 +277,14 @@ class LandRequest(Payload):
 
 
 @dataclass
+class ReturnRequest(Payload):
+    """Return to the launch point and land, flown by the autopilot's own RTL (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
+
+    schema: ClassVar[str] = "cmd.return"
+    version: ClassVar[str] = "1.0"
+
+
+@dataclass
 class MissionRequest(Payload):
     schema: ClassVar[str] = "cmd.mission"
     version: ClassVar[str] = "1.0"
@@ -301,7 +333,8 @@ class CommandReply(Payload):
 
 
 TOPIC_SCHEMAS: dict[str, type[Payload]] = {
-    c.schema: c for c in (StateMsg, ReferenceMsg, ControlMsg, CompensatorMsg, ErrorsMsg, LoopMsg, StatusMsg, EventMsg)
+    c.schema: c
+    for c in (StateMsg, ReferenceMsg, ControlMsg, CompensatorMsg, ErrorsMsg, LoopMsg, StatusMsg, EventMsg, PlanMsg)
 }
 TOPICS: tuple[str, ...] = tuple(TOPIC_SCHEMAS)
 COMMAND_SCHEMAS: dict[str, type[Payload]] = {
@@ -311,6 +344,7 @@ COMMAND_SCHEMAS: dict[str, type[Payload]] = {
         DisarmRequest,
         TakeoffRequest,
         LandRequest,
+        ReturnRequest,
         MissionRequest,
         ControllerRequest,
         PerturbationRequest,
