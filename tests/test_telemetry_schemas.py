@@ -144,7 +144,7 @@ def test_unknown_major_is_refused_with_a_clear_message():
             "not one of",
         ),
         ({"schema": "status", "version": "1.0", "t": 0, "armed": 1}, "expected true/false"),
-        ({"schema": "plan", "version": "1.0", "t": 0, "path": [[0, 0]]}, "path[0] must be [x, y, z]"),
+        ({"schema": "plan", "version": "1.0", "t": 0, "path": [[0, 0]]}, r"path\[0\] must be \[x, y, z\]"),
         ({"schema": "loop", "version": "1.0", "t": 0, "period": 0.005, "missed": 1.5}, "expected an integer"),
         ({"schema": "cmd.takeoff", "version": "1.0", "altitude": -1.0}, "altitude must be"),
         ({"schema": "cmd.mission", "version": "1.0", "action": "start"}, "needs a mission name"),
