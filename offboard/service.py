@@ -53,6 +53,7 @@ from offboard.controllers.registry import UnknownController, available, make_con
 from offboard.flight_plan import FlightPlan
 from offboard.loop import FixedRateLoop, LoopTick
 from offboard.model.vehicle import Vehicle, load_vehicle
+from offboard.plan_clock import PausedPlan
 from offboard.references.base import Reference, quintic
 from offboard.references.registry import make_reference
 from offboard.sim_perturbations import PerturbationError, clear_params, perturbation_params
@@ -250,6 +251,8 @@ class OffboardService:
         self._sent: deque = deque(maxlen=SENT_RING)   # (controls as float32, u) of the setpoints last sent
         self._measured = threading.Event()  # set by the reader thread on each measurement (sync)
         self.repeats = 0                    # periods without a new measurement
+        self._paused = None                 # the PausedPlan while a mission is paused
+        self.battery = (math.nan, math.nan)  # (remaining 0..1, volts) from SYS_STATUS
         self.waits = 0                      # periods that waited for their measurement (sync)
         self.input_corrections = 0          # periods whose applied input differed from the one the law computed
 
@@ -315,6 +318,7 @@ class OffboardService:
         self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
                    f"{self.controller_name} at {cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
         self.link.subscribe(("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"), self._on_state, sysid=self.sysid)
+        self.link.subscribe(("SYS_STATUS",), self._on_sys_status, sysid=self.sysid)
         if self._reports_applied() and cfg.measurement_sync:
             self.link.subscribe(("ACTUATOR_CONTROL_TARGET",), self._on_applied, sysid=self.sysid)
         self._request_streams()
@@ -476,6 +480,12 @@ class OffboardService:
         (ACTUATOR_CONTROL_TARGET, the controls of the setpoint it applied; docs/offboard-loop.md)."""
         return (not self.config.lockstep and self.autopilot is not None and self.autopilot.kind == "sim"
                 and self.adapter is not None and self.adapter.level == "actuator")
+
+    def _on_sys_status(self, msg) -> None:
+        rem = msg.battery_remaining                  # %, -1 unknown
+        volts = msg.voltage_battery                  # mV, UINT16_MAX unknown
+        self.battery = (rem / 100.0 if 0 <= rem <= 100 else math.nan,
+                        volts / 1000.0 if 0 < volts < 65535 else math.nan)
 
     def _on_applied(self, msg) -> None:
         report = (msg.time_usec * 1e-6, tuple(msg.controls[0:4]))
@@ -821,11 +831,15 @@ class OffboardService:
             return
         self._last_status = self.t
         plan = self.plan
+        if plan is not None and plan.kind == "mission":
+            mission, progress = plan.name, (plan.progress(self.t) if self.phase == "mission" else math.nan)
+        else:
+            mission, progress = "", math.nan
         self._telemetry.publish("status", StatusMsg(
             t=self.t, link="ok" if self.link_ok else "lost", armed=self.armed, mode=self.mode,
-            controller=self.controller_name, mission=plan.name if plan is not None and plan.kind == "mission" else "",
-            progress=plan.progress(self.t) if plan is not None and self.phase == "mission" else math.nan,
-            failsafe=self.failsafe, autopilot=self.autopilot.kind if self.autopilot else ""))
+            controller=self.controller_name, mission=mission, progress=progress,
+            failsafe=self.failsafe, autopilot=self.autopilot.kind if self.autopilot else "",
+            paused=self._paused is not None, battery=self.battery[0], voltage=self.battery[1]))
 
     # --- vehicle status -----------------------------------------------------------------------------------------------
     @property
@@ -1000,6 +1014,7 @@ class OffboardService:
             self._ground_start = reset and self.config.liftoff_reset
             self.plan = plan
             self.phase = phase
+            self._paused = None
 
         if not self._apply(action):
             return False, "the offboard loop did not take the plan (is it running?)"
@@ -1052,10 +1067,58 @@ class OffboardService:
             pos = st.X[3:6] if st is not None else self.last_ref.pos
             self.plan = FlightPlan.hold(t, pos, float(st.X[2]) if st is not None else 0.0)
             self.phase = "hover"
+            self._paused = None
 
         self._apply(action)
         self.event("mission aborted: holding position", "warning")
         return True, "mission aborted: holding position"
+
+    def pause_mission(self) -> tuple[bool, str]:
+        """Slow the mission's clock to a stop (offboard/plan_clock.py): the vehicle decelerates along the path
+        over plan_clock.RAMP s and holds there; resume_mission starts the clock again from that point."""
+        if self.phase != "mission" or self.plan is None or self.plan.kind != "mission":
+            return False, "no mission is running"
+        if self._paused is not None:
+            return False, "the mission is already paused"
+        err: list = []
+
+        def action(t, st):
+            plan = self.plan
+            if self.phase != "mission" or plan is None or plan.kind != "mission" or self._paused is not None:
+                err.append("no mission is running")
+                return
+            self.plan = self._paused = PausedPlan.pausing(plan, t)
+
+        if not self._apply(action):
+            return False, "the offboard loop did not take the pause"
+        if err:
+            return False, err[0]
+        self.event(f"mission {self.plan.name} paused at {self.plan.progress(self.t) * 100:.0f} %: stopping on the "
+                   "path")
+        return True, "mission paused: stopping on the path"
+
+    def resume_mission(self) -> tuple[bool, str]:
+        if self._paused is None:
+            return False, "no mission is paused"
+        if self.failsafe:
+            return False, f"failsafe active: {self.failsafe}"
+        err: list = []
+
+        def action(t, st):
+            paused = self._paused
+            if paused is None or self.plan is not paused or self.phase != "mission":
+                self._paused = None
+                err.append("no mission is paused")
+                return
+            self.plan = paused.resuming(t)
+            self._paused = None
+
+        if not self._apply(action):
+            return False, "the offboard loop did not take the resume"
+        if err:
+            return False, err[0]
+        self.event(f"mission {self.plan.name} resumed")
+        return True, "mission resumed"
 
     def land(self) -> tuple[bool, str]:
         try:

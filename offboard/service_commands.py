@@ -34,6 +34,10 @@ def command_handlers(svc) -> dict:
     def mission(req):
         if req.action == "abort":
             return _reply(svc.abort_mission())
+        if req.action == "pause":
+            return _reply(svc.pause_mission())
+        if req.action == "resume":
+            return _reply(svc.resume_mission())
         return _reply(svc.start_mission(req.name))
 
     def controller(req):

@@ -164,9 +164,10 @@ def test_real_time_attitude_level_circle(tmp_path):
     assert np.all(r.rms[3:6] < 0.05), r.rms
 
 
-def test_return_over_zenoh_flies_home_and_lands(tmp_path):
-    """cmd/return: refused on the ground with the reason; in the air the vehicle's own RTL takes it home from
-    2 m away and lands it, and it disarms."""
+def test_pause_resume_and_return_over_zenoh(tmp_path):
+    """cmd/mission pause and resume: the vehicle holds where the mission was and then flies the rest of it, the
+    status says paused (with the battery); cmd/return: refused on the ground with the reason, in the air the
+    vehicle's own RTL takes it home from 2 m away and lands it, and it disarms."""
     sim, port = start_sim(tmp_path)
     endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
     svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", name="rtl1",
@@ -176,6 +177,8 @@ def test_return_over_zenoh_flies_home_and_lands(tmp_path):
         svc.start()
         session = open_session("peer", connect=endpoint)
         client = CommandClient(session, "rtl1", timeout=5.0)
+        statuses: list = []
+        sub = TelemetrySubscriber(session, "quad/rtl1/status", lambda k, p: statuses.append(p))
         refused = client.call("return")
         assert not refused.ok and "not armed" in refused.message
         assert svc.wait_service_time(0.5, timeout=10.0)
@@ -183,25 +186,45 @@ def test_return_over_zenoh_flies_home_and_lands(tmp_path):
         assert ok, why
         home = svc.last_state.X[3:6].copy()
         wp = tmp_path / "away.yaml"
-        wp.write_text("waypoints:\n  - [0, 0, -1]\n  - [2, 0, -1]\n")
+        wp.write_text("speed: 0.5\nwaypoints:\n  - [0, 0, 0]\n  - [0, 0, -1]\n  - [2, 0, -1]\n")
         ok, why = svc.start_mission(str(wp))
         assert ok, why
+        end = time.monotonic() + 30
+        while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.6) and time.monotonic() < end:
+            time.sleep(0.02)
+        bad = client.call("mission", {"action": "resume"})
+        assert not bad.ok and "no mission is paused" in bad.message
+        reply = client.call("mission", {"action": "pause"})
+        assert reply.ok, reply.message
+        held = np.asarray(svc.plan.sample(svc.t + 60.0).pos, float)   # where the slowed clock stops the reference
+        time.sleep(1.5)                                   # the 1 s stop along the path, and settling
+        drift = []
+        for _ in range(15):
+            time.sleep(0.1)
+            drift.append(float(np.linalg.norm(svc.last_state.X[3:6] - held)))
+        paused_status = statuses[-1]
+        reply = client.call("mission", {"action": "resume"})
+        assert reply.ok, reply.message
         assert svc.wait_plan_done(40.0) == "done"
         away = svc.last_state.X[3:6].copy()
         reply = client.call("return")
-        assert reply.ok, reply.message
+        assert reply.ok, (reply.message, "\n".join(m for _, _, m in svc.events))
         end = time.monotonic() + 10
-        while svc.mode != "AUTO.RTL" and time.monotonic() < end:
+        while svc.mode != "RTL" and time.monotonic() < end:       # pymavlink names PX4 AUTO.RTL "RTL"
             time.sleep(0.05)
         mode_seen = svc.mode
         assert svc.wait_disarmed(60.0)
         landed = svc.last_state.X[3:6].copy()
+        sub.close()
     finally:
         if session is not None:
             session.close()
         svc.close()
         sim.stop()
-    assert mode_seen == "AUTO.RTL"
+    assert max(drift) < 0.03, drift                        # stopped on the path, and held there
+    assert paused_status.paused and paused_status.mission and 0.3 < paused_status.progress < 0.9, paused_status
+    assert 0.0 < paused_status.battery <= 1.0 and paused_status.voltage > 3.0, paused_status
+    assert mode_seen == "RTL"
     assert np.linalg.norm(away[0:2] - home[0:2]) > 1.5, (home, away)
     assert np.linalg.norm(landed[0:2] - home[0:2]) < 0.3 and abs(landed[2] - home[2]) < 0.05, (home, landed)
 

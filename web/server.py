@@ -51,6 +51,16 @@ def _is_loopback(host: str) -> bool:
 SCALES = {"x": uplot.Scale(time=False)}
 
 
+def _battery_text(st) -> str:
+    """'87 % · 11.9 V' from the status topic, with what is unknown left out ('-' when nothing is known)."""
+    parts = []
+    if math.isfinite(st.battery):
+        parts.append(f"{st.battery * 100:.0f} %")
+    if math.isfinite(st.voltage):
+        parts.append(f"{st.voltage:.1f} V")
+    return " · ".join(parts) if parts else "-"
+
+
 def _lighter(color: tuple[int, int, int]) -> tuple[int, int, int]:
     """The vehicle's colour halfway to white: its planned path, beside the actual trail in the colour itself."""
     return tuple(int(c + (255 - c) * 0.5) for c in color)
@@ -199,6 +209,8 @@ class GroundStation:
         with gui.add_folder("Mission"):
             self.mission = gui.add_dropdown("Mission", MISSIONS, initial_value="circle")
             self.b_start = gui.add_button("Start mission", disabled=True)
+            self.b_pause = gui.add_button("Pause mission", disabled=True)
+            self.b_resume = gui.add_button("Resume mission", disabled=True)
             self.b_abort = gui.add_button("Abort mission", disabled=True)
         with gui.add_folder("Controller"):
             self.controller = gui.add_dropdown("Controller", tuple(available()), initial_value="hpc-erlsm")
@@ -255,6 +267,8 @@ class GroundStation:
         self.b_return.on_click(lambda ev: self._send(ev, "return", {}))
         self.b_start.on_click(lambda ev: self._send(ev, "mission", {"action": "start", "name": self.mission.value}))
         self.b_abort.on_click(lambda ev: self._send(ev, "mission", {"action": "abort"}))
+        self.b_pause.on_click(lambda ev: self._send(ev, "mission", {"action": "pause"}))
+        self.b_resume.on_click(lambda ev: self._send(ev, "mission", {"action": "resume"}))
         self.b_switch.on_click(lambda ev: self._send(ev, "controller", {"name": self.controller.value}))
         self.b_perturb.on_click(self._on_perturb)
         self.b_clear.on_click(lambda ev: self._send(ev, "perturbation", {"action": "clear"}))
@@ -338,6 +352,9 @@ class GroundStation:
         self.b_return.disabled = ro or not link_ok or not armed or not in_air
         self.b_start.disabled = ro or not link_ok or not armed
         self.b_abort.disabled = ro or not link_ok or not (st and st.mission and math.isfinite(st.progress))
+        paused = bool(st and st.paused)
+        self.b_pause.disabled = self.b_abort.disabled or paused
+        self.b_resume.disabled = ro or not link_ok or not paused
         self.b_switch.disabled = ro or not link_ok
         self.b_perturb.disabled = ro or not link_ok or (st is not None and st.autopilot not in ("sim", ""))
         self.b_clear.disabled = self.b_perturb.disabled
@@ -352,7 +369,8 @@ class GroundStation:
                 f"{'**armed**' if st.armed else 'disarmed'} · mode **{st.mode or '?'}**  \n"
                 f"controller **{st.controller}**"
                 f"{' · compensator ' + v.compensator if v.compensator else ''}  \n"
-                f"mission {st.mission or '-'} · progress {prog}  \n"
+                f"mission {st.mission or '-'} · progress {prog}{' · **paused**' if st.paused else ''}  \n"
+                f"battery {_battery_text(st)}  \n"
                 + (f"**failsafe: {st.failsafe}**" if st.failsafe else "no failsafe"))
 
     def _update_plots(self) -> None:

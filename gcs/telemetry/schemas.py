@@ -220,7 +220,7 @@ class StatusMsg(Payload):
     """quad/<vehicle>/status: link, arming, mode, controller, mission progress, failsafe."""
 
     schema: ClassVar[str] = "status"
-    version: ClassVar[str] = "1.0"
+    version: ClassVar[str] = "1.1"
     t: float
     link: str = _choice("ok", ("ok", "lost", "none"))
     armed: bool = False
@@ -230,6 +230,9 @@ class StatusMsg(Payload):
     progress: float = NAN  # 0..1, NaN when no mission
     failsafe: str = ""  # "" = none, else the reason
     autopilot: str = ""  # "sim", "px4", "ardupilot"
+    paused: bool = False  # the mission is paused (holding where it was), 1.1
+    battery: float = NAN  # remaining charge 0..1 as the vehicle reports it (SYS_STATUS), NaN unknown, 1.1
+    voltage: float = NAN  # V, battery voltage (SYS_STATUS), NaN unknown, 1.1
 
 
 @dataclass
@@ -287,8 +290,8 @@ class ReturnRequest(Payload):
 @dataclass
 class MissionRequest(Payload):
     schema: ClassVar[str] = "cmd.mission"
-    version: ClassVar[str] = "1.0"
-    action: str = _choice(MISSING, ("start", "abort"))
+    version: ClassVar[str] = "1.1"
+    action: str = _choice(MISSING, ("start", "abort", "pause", "resume"))  # pause and resume: 1.1
     name: str = ""  # mission name or file, required for "start"
 
     def check(self) -> None:
