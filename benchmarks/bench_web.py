@@ -5,8 +5,10 @@
 Starts `quadstation up --no-web --mission hover` (sim + service, separate processes), the GroundStation in this
 process, and N tabs of headless Chromium (tests/browser.py: nice 15, no CAP_SYS_NICE) on the page; after a
 warm-up it measures over --duration: the scene and plot update rates of the server (its update loop's
-counters), the display samples received per second, and this process's CPU (user + system seconds per wall
-second). Targets (issue 5): scene >= 30 Hz, plots >= 10 Hz with 20 s windows, with three tabs.
+counters), the display samples received per second, this process's CPU (user + system seconds per wall
+second), and per tab what it kept up with: websocket messages received per second (counted by Playwright on
+the page's own connection) and frames the tab rendered per second (requestAnimationFrame callbacks counted in
+the page). Targets (issue 5): scene >= 30 Hz, plots >= 10 Hz with 20 s windows, with three tabs.
 """
 
 from __future__ import annotations
@@ -22,10 +24,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from browser import open_browser, open_page  # noqa: E402
+from browser import VIEWPORT, open_browser, open_page  # noqa: E402
 
 from sim_bridge.process import free_udp_port, quadstation_command, terminate  # noqa: E402
 from web.server import GroundStation  # noqa: E402
+
+# counts requestAnimationFrame callbacks: the frames the tab rendered
+RAF_COUNTER = "() => { window.__rafs = 0; const f = () => { window.__rafs++; requestAnimationFrame(f); }; " \
+              "requestAnimationFrame(f); }"
+
+
+def _browser_nice() -> int:
+    import browser as browser_module
+    return browser_module.BROWSER_NICE
 
 
 def cpu_s() -> float:
@@ -38,7 +49,13 @@ def main(argv=None) -> int:
     ap.add_argument("--tabs", type=int, default=3)
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--browser-nice", type=int, default=None,
+                    help="nice of the browser's session (default: tests/browser.py's 15)")
     args = ap.parse_args(argv)
+    if args.browser_nice is not None:
+        os.environ["QUADSTATION_BROWSER_NICE"] = str(args.browser_nice)
+        import browser as browser_module
+        browser_module.BROWSER_NICE = args.browser_nice
     api, endpoint = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}"
     up = subprocess.Popen([*quadstation_command(), "up", "--no-web", "--mission", "hover", "--api-port", str(api),
                            "--zenoh-listen", endpoint, "--name", "b1", "--quiet"],
@@ -50,24 +67,42 @@ def main(argv=None) -> int:
         while time.monotonic() < end and "b1" not in gs.fleet.names():
             time.sleep(0.2)
         with open_browser() as browser:
-            pages = [open_page(browser, gs.url) for _ in range(args.tabs)]
-            time.sleep(5.0)
+            frames = [[0] for _ in range(args.tabs)]
+            pages = []
+            for i in range(args.tabs):
+                page = browser.new_page(viewport=VIEWPORT)
+                page.on("websocket", lambda ws, c=frames[i]: ws.on("framereceived", lambda _f, c=c: c.__setitem__(
+                    0, c[0] + 1)))
+                pages.append(open_page(browser, gs.url, page=page, timeout_s=120))
+            pages[0].wait_for_timeout(5000)
+            for page in pages:
+                page.evaluate(RAF_COUNTER)
             s0, p0, n0, c0, t0 = gs.updates["scene"], gs.updates["plots"], gs.fleet.samples, cpu_s(), time.monotonic()
-            time.sleep(args.duration)
+            w0 = [f[0] for f in frames]
+            r0 = [page.evaluate("window.__rafs") for page in pages]
+            pages[0].wait_for_timeout(args.duration * 1000)   # (a Playwright wait: its events are delivered meanwhile)
             s1, p1, n1, c1, t1 = gs.updates["scene"], gs.updates["plots"], gs.fleet.samples, cpu_s(), time.monotonic()
+            w1 = [f[0] for f in frames]
+            r1 = [page.evaluate("window.__rafs") for page in pages]
             clients = len(gs.server.get_clients())
             del pages
         dt = t1 - t0
-        out = {"tabs": args.tabs, "clients": clients, "duration_s": dt, "scene_hz": (s1 - s0) / dt,
-               "plots_hz": (p1 - p0) / dt, "samples_per_s": (n1 - n0) / dt, "cpu_cores": (c1 - c0) / dt}
+        out = {"tabs": args.tabs, "browser_nice": _browser_nice(), "clients": clients, "duration_s": dt,
+               "scene_hz": (s1 - s0) / dt,
+               "plots_hz": (p1 - p0) / dt, "samples_per_s": (n1 - n0) / dt, "cpu_cores": (c1 - c0) / dt,
+               "tab_ws_msgs_per_s": [(b - a) / dt for a, b in zip(w0, w1, strict=True)],
+               "tab_frames_per_s": [(b - a) / dt for a, b in zip(r0, r1, strict=True)]}
     finally:
         if gs is not None:
             gs.stop()
         terminate(up)
-    print(f"{out['tabs']} tabs ({out['clients']} clients) over {out['duration_s']:.1f} s: "
+    print(f"{out['tabs']} tabs (browser at nice {out['browser_nice']}, {out['clients']} clients) over "
+          f"{out['duration_s']:.1f} s: "
           f"scene {out['scene_hz']:.1f} Hz, "
           f"plots {out['plots_hz']:.1f} Hz, {out['samples_per_s']:.0f} display samples/s received, web server CPU "
           f"{out['cpu_cores'] * 100:.0f} % of a core")
+    print("per tab: websocket messages/s " + ", ".join(f"{x:.1f}" for x in out["tab_ws_msgs_per_s"])
+          + "; frames rendered/s " + ", ".join(f"{x:.1f}" for x in out["tab_frames_per_s"]))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -43,7 +43,8 @@ from playwright.sync_api import TimeoutError as PlaywrightTimeoutError
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking"]
-BROWSER_NICE = 15       # the browser runs below the vehicle and the service (see _niced)
+# the browser runs below the vehicle and the service (see _niced); QUADSTATION_BROWSER_NICE overrides (benchmarks)
+BROWSER_NICE = int(os.environ.get("QUADSTATION_BROWSER_NICE", "15"))
 VIEWPORT = {"width": 1400, "height": 900}
 
 # viser's client throttles GUI messages at 50 ms (see the module docstring); wait a bit longer after each change.
@@ -97,9 +98,11 @@ def open_browser() -> Iterator[Browser]:
         p.stop()
 
 
-def open_page(browser: Browser, url: str, *, timeout_s: float = 30, dismiss_webgl_notice: bool = True) -> Page:
-    """New 1400x900 page at `url`, returned once viser's app has rendered and its websocket is connected."""
-    page = browser.new_page(viewport=VIEWPORT)
+def open_page(browser: Browser, url: str, *, timeout_s: float = 30, dismiss_webgl_notice: bool = True,
+              page: Page | None = None) -> Page:
+    """New 1400x900 page at `url` (or `page`, made by the caller to listen before it loads), returned once viser's
+    app has rendered and its websocket is connected."""
+    page = page if page is not None else browser.new_page(viewport=VIEWPORT)
     page.set_default_timeout(timeout_s * 1000)
     try:
         page.goto(url, wait_until="load", timeout=timeout_s * 1000)
