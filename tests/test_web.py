@@ -174,6 +174,8 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
                 time.sleep(0.1)
                 errs_sine.append(position_error())
             gamma_sine = median(seen["gamma"][n0:])
+            # one of HPC's three loops on the compensator plots instead of the total (3.13)-(3.15)
+            select_dropdown(page, "Estimate", "smpc")
             # switch to another compensated stack in flight, the sine still on
             select_dropdown(page, "Controller", "tluc-erlsm")
             click_button(page, "Fly this controller")

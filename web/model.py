@@ -18,6 +18,7 @@ from collections import deque
 import numpy as np
 
 PALETTE = ((66, 135, 245), (235, 87, 87), (39, 174, 96), (242, 153, 74), (155, 81, 224), (45, 156, 219))
+MAX_LOOPS = 8                 # compensator loops kept per vehicle
 
 
 class Ring:
@@ -69,6 +70,8 @@ class VehicleView:
         self.received: dict[str, int] = {}
         self.last_heard = 0.0
         self.compensator = ""
+        self._n = n
+        self.loops: dict[str, Ring] = {}  # the compensator's loops (FFPC/FBPC/SMPC, eta1..3, TDE), by name
 
     def add(self, topic: str, p) -> None:
         with self.lock:
@@ -85,8 +88,17 @@ class VehicleView:
                 self.rings["S"].add(p.t, _vec(p.S, 6))
                 self.rms = _vec(p.rms, 6)
             elif topic == "compensator":
+                if p.name != self.compensator:
+                    self.loops.clear()          # another stack: its loops, not the last one's
                 self.compensator = p.name
                 self.rings["gamma"].add(p.t, _vec(p.total, 6))
+                for name, values in p.loops.items():
+                    ring = self.loops.get(name)
+                    if ring is None:
+                        if len(self.loops) >= MAX_LOOPS:
+                            continue            # a misbehaving publisher must not grow the page without bound
+                        ring = self.loops[name] = Ring(self._n, 6)
+                    ring.add(p.t, _vec(values, 6))
             elif topic == "control":
                 self.rings["u"].add(p.t, _vec(p.u, 4))
                 self.rings["omega"].add(p.t, _vec(p.omega, 4))
@@ -101,10 +113,16 @@ class VehicleView:
             elif topic == "events":
                 self.events.append((p.t, p.level, p.message))
 
-    def series(self, ring: str, columns: slice | None = None) -> tuple[np.ndarray, ...]:
-        """(t relative to the newest sample, column 0, column 1, ...) for uPlot; empty arrays when nothing yet."""
+    def loop_names(self) -> tuple[str, ...]:
         with self.lock:
-            t, v = self.rings[ring].ordered()
+            return tuple(self.loops)
+
+    def series(self, ring: str, columns: slice | None = None, *, loop: str | None = None) -> tuple[np.ndarray, ...]:
+        """(t relative to the newest sample, column 0, column 1, ...) for uPlot; empty arrays when nothing yet.
+        loop: one of the compensator's loops instead of `ring`."""
+        with self.lock:
+            src = self.loops.get(loop) if loop is not None else self.rings[ring]
+            t, v = src.ordered() if src is not None else self.rings["gamma"].ordered()
         if columns is not None:
             v = v[:, columns]
         if t.size == 0:

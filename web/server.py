@@ -233,6 +233,7 @@ class GroundStation:
             self.p_s = gui.add_uplot(self._empty(6), _series(("S_phi", "S_theta", "S_psi", "S_x", "S_y", "S_z")),
                                      title="Sliding surfaces", aspect=2.0, scales=SCALES)
         with gui.add_folder("Compensator"):
+            self.estimate = gui.add_dropdown("Estimate", ("total",), initial_value="total")
             self.p_gamma_att = gui.add_uplot(self._empty(3), _series(("phi", "theta", "psi")),
                                              title="Compensator estimate, attitude (rad/s^2)", aspect=2.0,
                                              scales=SCALES)
@@ -356,6 +357,11 @@ class GroundStation:
         self.b_pause.disabled = self.b_abort.disabled or paused
         self.b_resume.disabled = ro or not link_ok or not paused
         self.b_switch.disabled = ro or not link_ok
+        options = ("total",) + (v.loop_names() if v is not None else ())
+        if tuple(self.estimate.options) != options:
+            keep = self.estimate.value if self.estimate.value in options else "total"
+            self.estimate.options = options
+            self.estimate.value = keep
         self.b_perturb.disabled = ro or not link_ok or (st is not None and st.autopilot not in ("sim", ""))
         self.b_clear.disabled = self.b_perturb.disabled
         if v is None:
@@ -381,7 +387,8 @@ class GroundStation:
         self.p_pos.data = (e[0], e[4], e[5], e[6])
         self.p_att.data = (e[0], e[1], e[2], e[3])
         self.p_s.data = v.series("S")
-        g = v.series("gamma")
+        which = self.estimate.value
+        g = v.series("gamma", loop=None if which == "total" else which)
         self.p_gamma_att.data = (g[0], g[1], g[2], g[3])
         self.p_gamma_pos.data = (g[0], g[4], g[5], g[6])
         u = v.series("u")
