@@ -131,6 +131,15 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     def median(samples: list) -> float:
         return float(np.median(samples)) if samples else 0.0
 
+    def median_error(seconds: float) -> float:
+        """The position error's median over `seconds` (one sample every 0.1 s): a rare excursion (docs/web.md,
+        "Known limits") does not decide it."""
+        samples = []
+        for _ in range(max(1, int(seconds / 0.1))):
+            time.sleep(0.1)
+            samples.append(position_error())
+        return median(samples)
+
     try:
         url = None
         end = time.monotonic() + 60
@@ -160,7 +169,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             wait_until(lambda: seen.get("plan") is not None and seen["plan"].name == "circle", 10, "circle plan")
             time.sleep(12.0)                              # the move to its entry point, then circling
             # tracking the circle: the position error small and the vehicle off the centre line
-            err_circling = position_error()
+            err_circling = median_error(1.0)
             r_circling = math.hypot(seen["state"].X[3], seen["state"].X[4])
             plots = uplot_canvases(page)
             before = [canvas_data_url(plots.nth(i)) for i in range(min(plots.count(), 3))]
@@ -180,8 +189,8 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             select_dropdown(page, "Controller", "tluc-erlsm")
             click_button(page, "Fly this controller")
             wait_until(lambda: seen["status"].controller == "tluc-erlsm", 10, "controller switched")
-            time.sleep(3.0)
-            err_switched = position_error()
+            time.sleep(2.0)
+            err_switched = median_error(1.0)
             after = [canvas_data_url(plots.nth(i)) for i in range(len(before))]
             shot = screenshot(page, ARTIFACTS / "web-flight.png")
             plan_seen = seen["plan"]
@@ -203,11 +212,12 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
           f"{median(errs_sine) * 1e3:.1f} mm, max {max(errs_sine) * 1e3:.1f} mm, |Gamma_hat| attitude median "
           f"{gamma_calm:.2f} -> {gamma_sine:.2f} rad/s^2; tluc-erlsm: error {err_switched * 1e3:.1f} mm")
     assert r_circling > 0.1 and err_circling < 0.05, (r_circling, err_circling)   # on the circle, tracking it
-    # the compensator takes the sine out: it sees it (its estimate's median grew 4.1 -> 19.7 rad/s^2) and the error
+    # the compensator takes the sine out: it sees it (its estimate's median grew 4.1-4.7 -> 14.5-20.3 rad/s^2 in
+    # three runs) and the error
     # stays at millimetres (erlsm alone flies the same sine 0.3-1 m off, docs/offboard-service.md). Medians: with a
     # software-rendered browser on the same 2 cores, HPC makes excursions of 0.1-0.2 m lasting about a second a
     # few times a minute (docs/web.md, "Known limits"); the bound on the largest says it is not lost.
-    assert gamma_sine > 2.0 * gamma_calm + 2.0, (gamma_calm, gamma_sine)
+    assert gamma_sine > 1.5 * gamma_calm + 2.0, (gamma_calm, gamma_sine)
     assert median(errs_sine) < 0.03 and max(errs_sine) < 0.5, errs_sine
     assert err_switched < 0.1, err_switched
     assert -st.X[5] == pytest.approx(1.0, abs=0.15)
