@@ -30,6 +30,12 @@ def _monitor(argv):
     return main(argv)
 
 
+def _record(argv):
+    from gcs.telemetry.recorder import record_main
+
+    return record_main(argv)
+
+
 def _router(argv):
     from gcs.telemetry.monitor import router_main
 
@@ -103,6 +109,7 @@ COMMANDS = {
     "sim": (_sim, "run the built-in simulated vehicle(s), speaking MAVLink 2 like PX4 SITL"),
     "router": (_router, "run a zenoh router so services and monitors on other machines can meet"),
     "monitor": (_monitor, "print a live table of every vehicle publishing telemetry on zenoh"),
+    "record": (_record, "record zenoh telemetry to an MCAP file (Foxglove, PlotJuggler)"),
     "montecarlo": (_montecarlo, "fly every stack over seeded variations and print RMS distributions"),
     "controllers": (_controllers, "list the controller stacks"),
     "vehicles": (_vehicles, "list or show vehicle descriptions"),

@@ -1,0 +1,155 @@
+"""Recording zenoh telemetry to MCAP (gcs/telemetry/recorder.py, `quadstation record`), over real zenoh sessions
+on loopback, read back with the `mcap` reader library: every published sample is in the file (counted at the
+publisher), with its schema, its channel per key and its two times; a recording killed mid-flight still reads
+up to its last complete chunk."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from gcs.telemetry.bus import TelemetryPublisher
+from gcs.telemetry.recorder import McapRecorder, json_schema, read_messages
+from gcs.telemetry.schemas import SCHEMAS, ErrorsMsg, LoopMsg, StateMsg, decode
+from gcs.telemetry.session import open_session
+from sim_bridge.process import free_udp_port, quadstation_command, terminate
+
+
+def _publish(pub: TelemetryPublisher, seconds: float, rate: float = 200.0, t0: float = 10.0) -> int:
+    """Publish state, errors and loop at `rate` for `seconds` (bounded); returns the periods published."""
+    n = int(seconds * rate)
+    start = time.monotonic()
+    for k in range(n):
+        t = t0 + k / rate
+        pub.publish("state", StateMsg(t=t, X=[0.0, 0.0, 0.1, 1.0, 2.0, -1.0], Xdot=[0.0] * 6))
+        pub.publish("errors", ErrorsMsg(t=t, E=[1e-3] * 6))
+        if k % 4 == 0:
+            pub.publish("loop", LoopMsg(t=t, period=1.0 / rate, missed=k // 100))
+        delay = start + (k + 1) / rate - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+    return n
+
+
+def _wait(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return pred()
+
+
+def test_every_published_sample_is_in_the_mcap_with_its_schema_and_times(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    pub_session = open_session("peer", listen=endpoint)
+    rec_session = open_session("peer", connect=endpoint)
+    path = tmp_path / "flight.mcap"
+    try:
+        rec = McapRecorder(rec_session, path)
+        pub = TelemetryPublisher(pub_session, "r1")
+        time.sleep(1.0)                                   # the subscriber declared on both sides
+        _publish(pub, 2.0)
+        published = {f"quad/r1/{topic}": n for topic, n in pub.published.items() if n}
+        assert _wait(lambda: rec.recorded >= sum(published.values()), 10.0), (rec.counts, published)
+        rec.close()
+    finally:
+        rec_session.close()
+        pub_session.close()
+    assert rec.counts == published and rec.dropped == 0
+    assert rec.skipped > 0                                  # the display copies were seen and left out
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        assert set(topics) == set(published)
+        schemas = {s.id: s for s in summary.schemas.values()}
+        for ch in topics.values():
+            sch = schemas[ch.schema_id]
+            assert ch.message_encoding == "json" and sch.encoding == "jsonschema"
+            name = ch.metadata["schema"]
+            assert sch.name == f"quadstation.{name}" and ch.metadata["schema_version"] == SCHEMAS[name].version
+            assert json.loads(sch.data) == json_schema(SCHEMAS[name])
+        counts: dict[str, int] = {}
+        last_log = 0
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            p = decode(channel.topic, message.data)               # the wire bytes as published
+            assert message.publish_time == round(p.t * 1e9)        # vehicle time
+            assert message.log_time >= last_log - 50_000_000       # receive time, in arrival order (50 ms slack)
+            last_log = max(last_log, message.log_time)
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        assert counts == published
+        assert summary.statistics.message_count == sum(published.values())
+
+
+def test_a_recording_killed_mid_flight_reads_to_its_last_complete_chunk(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    pub_session = open_session("peer", listen=endpoint)
+    path = tmp_path / "cut.mcap"
+    proc = subprocess.Popen([*quadstation_command(), "record", "--out", str(path), "--zenoh-connect", endpoint],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("recording quad/**"), line
+        time.sleep(1.5)
+        pub = TelemetryPublisher(pub_session, "k1")
+        n = _publish(pub, 4.0)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGKILL)                   # no finish(): no summary, no footer, a chunk half-written
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            terminate(proc)
+        pub_session.close()
+    published = sum(pub.published.values())
+    size = path.stat().st_size
+    assert size > 0
+    with pytest.raises(Exception):                          # noqa: B017 - the seeking reader needs the footer
+        with path.open("rb") as f:
+            list(make_reader(f).iter_messages())
+    got = list(read_messages(path))
+    print(f"\nkilled after {n} periods ({published} samples published): {len(got)} messages read back from "
+          f"{size / 1e3:.0f} kB")
+    # the complete chunks (128 kB of JSON each, zstd) hold all but the last partial one
+    assert 0 < len(got) <= published
+    assert len(got) >= published // 4
+    for topic, _schema, _log, pub_ns, data in got:
+        p = decode(topic, data)
+        assert pub_ns == round(p.t * 1e9)
+    with pytest.raises(Exception):                          # noqa: B017 - and strictly, the cut is an error
+        list(read_messages(path, tolerate_truncation=False))
+
+
+def test_record_refuses_a_bad_duration(capsys):
+    from gcs.telemetry.recorder import record_main
+
+    assert record_main(["--duration", "-1"]) == 2
+    assert "--duration must be a positive number" in capsys.readouterr().err
+
+
+def test_the_recorder_writes_what_is_queued_when_closed(tmp_path):
+    """close() drains the queue before finishing: nothing received is lost at a normal stop."""
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    pub_session = open_session("peer", listen=endpoint)
+    rec_session = open_session("peer", connect=endpoint)
+    try:
+        rec = McapRecorder(rec_session, tmp_path / "x" / "y.mcap")
+        time.sleep(1.0)
+        pub = TelemetryPublisher(pub_session, "c1", display_hz=None)
+        _publish(pub, 0.5)
+        assert _wait(lambda: rec.recorded + len(rec._q) >= sum(pub.published.values()), 10.0)
+        rec.close()
+    finally:
+        rec_session.close()
+        pub_session.close()
+    assert rec.recorded == sum(pub.published.values())
+    assert sum(1 for _ in read_messages(Path(tmp_path / "x" / "y.mcap"), tolerate_truncation=False)) == rec.recorded
