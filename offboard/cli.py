@@ -36,6 +36,12 @@ def _record(argv):
     return record_main(argv)
 
 
+def _replay(argv):
+    from gcs.telemetry.replay import replay_main
+
+    return replay_main(argv)
+
+
 def _router(argv):
     from gcs.telemetry.monitor import router_main
 
@@ -110,6 +116,7 @@ COMMANDS = {
     "router": (_router, "run a zenoh router so services and monitors on other machines can meet"),
     "monitor": (_monitor, "print a live table of every vehicle publishing telemetry on zenoh"),
     "record": (_record, "record zenoh telemetry to an MCAP file (Foxglove, PlotJuggler)"),
+    "replay": (_replay, "republish a recording on zenoh with its original timing"),
     "montecarlo": (_montecarlo, "fly every stack over seeded variations and print RMS distributions"),
     "controllers": (_controllers, "list the controller stacks"),
     "vehicles": (_vehicles, "list or show vehicle descriptions"),

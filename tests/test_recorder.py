@@ -153,3 +153,69 @@ def test_the_recorder_writes_what_is_queued_when_closed(tmp_path):
         pub_session.close()
     assert rec.recorded == sum(pub.published.values())
     assert sum(1 for _ in read_messages(Path(tmp_path / "x" / "y.mcap"), tolerate_truncation=False)) == rec.recorded
+
+
+def _record_flight(tmp_path, seconds: float = 2.0) -> tuple[Path, dict]:
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    pub_session = open_session("peer", listen=endpoint)
+    rec_session = open_session("peer", connect=endpoint)
+    path = tmp_path / "src.mcap"
+    try:
+        rec = McapRecorder(rec_session, path)
+        time.sleep(1.0)
+        pub = TelemetryPublisher(pub_session, "rp1")
+        _publish(pub, seconds)
+        assert _wait(lambda: rec.recorded >= sum(pub.published.values()), 10.0)
+        rec.close()
+    finally:
+        rec_session.close()
+        pub_session.close()
+    return path, dict(rec.counts)
+
+
+@pytest.mark.parametrize("speed", [1.0, 4.0])
+def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
+    """A recording replayed on zenoh and recorded again: the same messages, key by key, in the same order, and
+    the same spacing divided by the speed (each message within 30 ms of its due time, the span within 5 %);
+    display copies made for the web view."""
+    from gcs.telemetry.replay import replay
+
+    src, counts = _record_flight(tmp_path)
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    play_session = open_session("peer", listen=endpoint)
+    rec_session = open_session("peer", connect=endpoint)
+    out = tmp_path / "again.mcap"
+    try:
+        rec = McapRecorder(rec_session, out, with_display=True)
+        time.sleep(1.0)
+        stats = replay(play_session, src, speed=speed)
+        assert _wait(lambda: rec.recorded >= stats.messages + stats.display_copies, 10.0)
+        rec.close()
+    finally:
+        rec_session.close()
+        play_session.close()
+    a = list(read_messages(src, tolerate_truncation=False))
+    b = [m for m in read_messages(out, tolerate_truncation=False) if "/display/" not in m[0]]
+    assert [(k, d) for k, _s, _l, _p, d in a] == [(k, d) for k, _s, _l, _p, d in b]
+    assert stats.messages == sum(counts.values())
+    ta = [(m[2] - a[0][2]) * 1e-9 / speed for m in a]
+    tb = [(m[2] - b[0][2]) * 1e-9 for m in b]
+    err = max(abs(x - y) for x, y in zip(ta, tb, strict=True))
+    print(f"\nreplay at {speed:g}x: {stats.messages} messages, span {tb[-1]:.3f} s against {ta[-1]:.3f} s, worst "
+          f"offset {err * 1e3:.1f} ms, {stats.display_copies} display copies, {stats.late} late")
+    assert err < 0.03, err
+    assert abs(tb[-1] - ta[-1]) <= 0.05 * ta[-1]
+    display = [m for m in read_messages(out, tolerate_truncation=False) if "/display/" in m[0]]
+    assert display and len(display) == stats.display_copies
+    per_topic_hz = max(sum(1 for m in display if m[0].endswith(t)) for t in ("state", "errors")) / tb[-1]
+    assert 20.0 <= per_topic_hz <= 32.0                             # 30 Hz per topic in replay time, as live
+
+
+def test_replay_refuses_bad_input(tmp_path, capsys):
+    from gcs.telemetry.replay import replay_main
+
+    assert replay_main([str(tmp_path / "none.mcap")]) == 2
+    assert "no recording at" in capsys.readouterr().err
+    (tmp_path / "x.mcap").write_bytes(b"")
+    assert replay_main([str(tmp_path / "x.mcap"), "--speed", "0"]) == 2
+    assert "--speed must be in" in capsys.readouterr().err

@@ -54,6 +54,17 @@ DISPLAY_HZ = 30.0
 _JSON = zenoh.Encoding.APPLICATION_JSON
 
 
+def display_due(last: dict[str, float], topic: str, now: float, period: float) -> bool:
+    """Whether `topic`'s sample at `now` also goes to the display key (at most 1/period per topic; `events`
+    always), updating `last`. The copy time advances on the period grid, not to `now`, so a steady stream gives
+    exactly 1/period."""
+    prev = last.get(topic)
+    if topic == "events" or prev is None or now - prev >= period:
+        last[topic] = now if prev is None or now - prev >= 2.0 * period else prev + period
+        return True
+    return False
+
+
 class TelemetryPublisher:
     """Publishes schema payloads of one vehicle at full rate and a decimated display copy."""
 
@@ -85,13 +96,7 @@ class TelemetryPublisher:
         if self.display_period is None:
             return False
         now = time.monotonic() if now is None else now
-        last = self._last_display.get(topic)
-        if topic == "events" or last is None or now - last >= self.display_period:
-            # advance on the period grid (not to `now`) so a steady stream gives exactly display_hz
-            if last is None or now - last >= 2.0 * self.display_period:
-                self._last_display[topic] = now
-            else:
-                self._last_display[topic] = last + self.display_period
+        if display_due(self._last_display, topic, now, self.display_period):
             self._display[topic].put(data)
             self.displayed[topic] += 1
             return True
