@@ -42,6 +42,12 @@ def _replay(argv):
     return replay_main(argv)
 
 
+def _report(argv):
+    from gcs.telemetry.report import report_main
+
+    return report_main(argv)
+
+
 def _router(argv):
     from gcs.telemetry.monitor import router_main
 
@@ -117,6 +123,7 @@ COMMANDS = {
     "monitor": (_monitor, "print a live table of every vehicle publishing telemetry on zenoh"),
     "record": (_record, "record zenoh telemetry to an MCAP file (Foxglove, PlotJuggler)"),
     "replay": (_replay, "republish a recording on zenoh with its original timing"),
+    "report": (_report, "RMS tables per axis and flight phase, plots and a summary from a recording"),
     "montecarlo": (_montecarlo, "fly every stack over seeded variations and print RMS distributions"),
     "controllers": (_controllers, "list the controller stacks"),
     "vehicles": (_vehicles, "list or show vehicle descriptions"),

@@ -742,7 +742,7 @@ class OffboardService:
         if len(q) == q.maxlen:
             self.telemetry_dropped += 1
         q.append((t, st, ref, cmd, level, limits, "" if comp == "none" else comp, Xd, E, self.rms.value(),
-                  plan.name if plan is not None else ""))
+                  plan.name if plan is not None else "", in_mission))
         self._tq_ready.set()
 
     def _telemetry_worker(self) -> None:
@@ -752,11 +752,11 @@ class OffboardService:
             self._tq_ready.wait(0.1)
             self._tq_ready.clear()
             while q:
-                t, st, ref, cmd, level, limits, comp, Xd, E, rms, mission = q.popleft()
+                t, st, ref, cmd, level, limits, comp, Xd, E, rms, mission, in_mission = q.popleft()
                 try:
                     for topic, payload in period_payloads(t, st, ref, cmd, level=level, limits=limits,
                                                           compensator=comp, Xd=Xd, E=E, rms=rms, mission=mission,
-                                                          time_source=source):
+                                                          time_source=source, in_mission=in_mission):
                         pub.publish(topic, payload)
                     if t - self._last_loop_pub >= LOOP_TOPIC_PERIOD:
                         self._last_loop_pub = t
@@ -839,7 +839,8 @@ class OffboardService:
             t=self.t, link="ok" if self.link_ok else "lost", armed=self.armed, mode=self.mode,
             controller=self.controller_name, mission=mission, progress=progress,
             failsafe=self.failsafe, autopilot=self.autopilot.kind if self.autopilot else "",
-            paused=self._paused is not None, battery=self.battery[0], voltage=self.battery[1]))
+            paused=self._paused is not None, battery=self.battery[0], voltage=self.battery[1],
+            phase=self.phase if self.phase != "connecting" else ""))
 
     # --- vehicle status -----------------------------------------------------------------------------------------------
     @property

@@ -224,7 +224,7 @@ def trial_main(argv) -> int:
             res = run_trial(name, args.mission, duration=args.duration, lockstep=args.lockstep,
                             perturbations=perturbations, seed=args.seed, vehicle=args.vehicle, rate=args.rate,
                             level=args.level, telemetry=args.telemetry, zenoh_connect=args.zenoh_connect,
-                            offline=args.lockstep and not args.no_offline, say=say)
+                            offline=args.lockstep and not args.no_offline, name=args.name, say=say)
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)
@@ -267,7 +267,7 @@ def agreement(trial_rms, offline_rms) -> bool:
 
 def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, perturbations=(), seed=0,
               vehicle="rolling-spider", rate=200.0, level="auto", telemetry=False, zenoh_connect=None,
-              offline=False, measurement_sync=True, say=print) -> dict:
+              offline=False, measurement_sync=True, name="v1", say=print) -> dict:
     """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict."""
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
@@ -290,7 +290,7 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
         try:
             cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, vehicle=vehicle, rate=rate,
                                 level=level, lockstep=lockstep, telemetry=telemetry, zenoh_connect=zenoh_connect,
-                                keep_log=True, measurement_sync=measurement_sync)
+                                keep_log=True, measurement_sync=measurement_sync, name=name)
             svc = OffboardService(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
             try:
                 svc.start()

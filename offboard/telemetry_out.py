@@ -63,7 +63,8 @@ def desired_vector(cmd, ref) -> np.ndarray:
 
 
 def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str], compensator: str, Xd: np.ndarray,
-                    E: np.ndarray, rms: np.ndarray, mission: str = "", time_source: str = "wall") -> list:
+                    E: np.ndarray, rms: np.ndarray, mission: str = "", time_source: str = "wall",
+                    in_mission: bool = False) -> list:
     """[(topic, payload)] for state, reference, control, compensator and errors of one period; Xd and E as the
     loop computed them (desired_vector, tracking_error)."""
     out = [("state", StateMsg(t=t, X=state.X, Xdot=state.Xdot, time_source=time_source))]
@@ -92,5 +93,5 @@ def period_payloads(t: float, state, ref, cmd, *, level: str, limits: list[str],
     else:
         s_list = NAN6
     out.append(("errors", ErrorsMsg(t=t, E=np.asarray(E, float), S=s_list, rms=np.asarray(rms, float),
-                                    rms_window=0.0)))
+                                    rms_window=0.0, in_mission=bool(in_mission))))
     return out

@@ -219,3 +219,42 @@ def test_replay_refuses_bad_input(tmp_path, capsys):
     (tmp_path / "x.mcap").write_bytes(b"")
     assert replay_main([str(tmp_path / "x.mcap"), "--speed", "0"]) == 2
     assert "--speed must be in" in capsys.readouterr().err
+
+
+def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
+    """A real flight (the sim process, the service with telemetry, lockstep circle) recorded over zenoh; the
+    report from the recording alone gives the service's own RMS, axis by axis, plus the per-phase rows and the
+    plots."""
+    from gcs.telemetry.report import load_flights, rms_table
+    from offboard.service_cli import run_trial
+    from offboard.telemetry_out import RunningRms  # noqa: F401 - the rule the report's "mission" row follows
+
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    rec_session = open_session("peer", listen=endpoint)
+    path = tmp_path / "trial.mcap"
+    try:
+        rec = McapRecorder(rec_session, path)
+        out = run_trial("hpc-erlsm", "circle", duration=6.0, lockstep=True, telemetry=True, zenoh_connect=endpoint,
+                        name="rep1", say=lambda m: None)
+        time.sleep(1.0)
+        rec.close()
+    finally:
+        rec_session.close()
+    assert out["completed"], out["reason"]
+    flight = load_flights(path)["rep1"]
+    table = rms_table(flight)
+    live = out["rms"]                                       # the service's RunningRms at the end of the mission
+    for axis in ("x", "y", "z", "phi", "theta", "psi"):
+        assert table["mission"][axis] == pytest.approx(live[axis], rel=1e-9, abs=1e-12), axis
+        assert table["live"][axis] == pytest.approx(live[axis], rel=1e-9, abs=1e-12), axis
+    assert {"takeoff", "mission phase", "all"} <= set(table) or {"mission phase", "all"} <= set(table), table
+    assert rec.dropped == 0
+    from gcs.telemetry.report import report_main
+
+    js = tmp_path / "t.json"
+    assert report_main([str(path), "--out", str(tmp_path / "rep"), "--json", str(js)]) == 0
+    assert json.loads(js.read_text())["vehicles"]["rep1"]["mission"]["x"] == pytest.approx(live["x"], rel=1e-9)
+    pngs = sorted(p.name for p in (tmp_path / "rep").glob("*.png"))
+    assert pngs == ["rep1-compensator.png", "rep1-control.png", "rep1-errors.png", "rep1-trajectory.png"]
+    assert all((tmp_path / "rep" / p).stat().st_size > 10_000 for p in pngs)
+    assert "rep1-trajectory.png" in (tmp_path / "rep" / "report.md").read_text()

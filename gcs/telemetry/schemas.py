@@ -164,12 +164,13 @@ class ErrorsMsg(Payload):
     """quad/<vehicle>/errors: tracking error E = X - X_d (yaw wrapped), sliding surfaces S, running RMS."""
 
     schema: ClassVar[str] = "errors"
-    version: ClassVar[str] = "1.0"
+    version: ClassVar[str] = "1.1"
     t: float
     E: list[float] = _vec(6, doc="rad, m")
     S: list[float] = _vec(6, NAN, doc="sliding surfaces, rad/s and m/s for linear surfaces")
     rms: list[float] = _vec(6, NAN, doc="running RMS of E per channel, rad and m")
     rms_window: float = 0.0  # s, 0 = since the mission start
+    in_mission: bool = False  # this sample counts in rms (the mission itself, not its entry move or end hold), 1.1
 
 
 @dataclass
@@ -231,6 +232,7 @@ class StatusMsg(Payload):
     failsafe: str = ""  # "" = none, else the reason
     autopilot: str = ""  # "sim", "px4", "ardupilot"
     paused: bool = False  # the mission is paused (holding where it was), 1.1
+    phase: str = ""  # the service's phase: ground, armed, takeoff, hover, mission, landing (1.1)
     battery: float = NAN  # remaining charge 0..1 as the vehicle reports it (SYS_STATUS), NaN unknown, 1.1
     voltage: float = NAN  # V, battery voltage (SYS_STATUS), NaN unknown, 1.1
 
