@@ -128,7 +128,7 @@ def test_unknown_major_is_refused_with_a_clear_message():
     with pytest.raises(SchemaError) as ei:
         decode("quad/x/errors", json.dumps(obj).encode())
     msg = str(ei.value)
-    assert "'errors'" in msg and "2.0" in msg and "1.x" in msg and "1.0" in msg
+    assert "'errors'" in msg and "2.0" in msg and "1.x" in msg and f"written for {sc.ErrorsMsg.version}" in msg
 
 
 @pytest.mark.parametrize(
