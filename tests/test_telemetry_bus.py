@@ -71,6 +71,8 @@ def test_config_is_loopback_without_multicast():
     cfg = make_config("peer")
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
+    # a session that only joins something is its client: it meets others only through what it joined
+    assert json.loads(make_config("peer", connect="tcp/127.0.0.1:7447").get_json("mode")) == "client"
     assert json.loads(make_config("peer", multicast=True).get_json("scouting/multicast/enabled")) is True
     with pytest.raises(ValueError, match="client"):
         make_config("client")

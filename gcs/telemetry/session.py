@@ -1,7 +1,8 @@
 """Opening zenoh sessions for the telemetry key space, and running a zenoh router (``quadstation router``).
 
-Loopback by default: multicast scouting is OFF (``scouting/multicast/enabled = false``) and a peer listens on
-``tcp/127.0.0.1:0`` (zenoh's own default is ``tcp/[::]:0``, every interface) unless told otherwise. Sessions
+Loopback by default: multicast scouting is OFF (``scouting/multicast/enabled = false``); a "peer" asked to
+connect somewhere and not told to listen becomes a zenoh client of what it joins, and one that connects nowhere
+listens on ``tcp/127.0.0.1:0`` (zenoh's own default is ``tcp/[::]:0``, every interface). Sessions
 find each other only through explicit endpoints: the embedded service listens on DEFAULT_ENDPOINT, or a
 router listens there and everybody connects to it. Pass ``multicast=True`` to turn zenoh's multicast
 scouting back on (LAN discovery, zenoh's default group 224.0.0.224:7446); ``listen`` to expose a session
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from collections.abc import Sequence
 
 import zenoh
@@ -19,6 +21,7 @@ import zenoh
 __all__ = ["DEFAULT_ENDPOINT", "make_config", "open_session", "router_config", "run_router"]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+JOIN_TIMEOUT = 15.0           # s a joining session waits for its endpoint to answer
 _MODES = ("peer", "client", "router")
 
 
@@ -43,7 +46,13 @@ def make_config(
     connect_l = _endpoints(connect)
     listen_l = _endpoints(listen)
     if listen is None and mode == "peer":
-        listen_l = ["tcp/127.0.0.1:0"]
+        if connect_l:
+            # a session that only joins someone (a router, the service) is a zenoh client: routed by what it
+            # joined. A zenoh router does not forward between peers here (zenoh 1.x): peers that met at a router
+            # linked to each other directly by gossip, around it; clients cannot (docs/telemetry.md)
+            mode = "client"
+        else:
+            listen_l = ["tcp/127.0.0.1:0"]
     if listen is None and mode == "router":
         listen_l = [DEFAULT_ENDPOINT]
     if mode == "client" and not connect_l:
@@ -63,15 +72,23 @@ def open_session(
     listen: str | Sequence[str] | None = None,
     *,
     multicast: bool = False,
+    join_timeout: float = JOIN_TIMEOUT,
 ) -> zenoh.Session:
-    """Open a zenoh session. A client fails at once if no endpoint answers; a peer keeps retrying."""
-    cfg = make_config(mode, connect, listen, multicast=multicast)
-    try:
-        return zenoh.open(cfg)
-    except zenoh.ZError as e:
-        raise ConnectionError(
-            f"zenoh {mode} session could not open (connect={_endpoints(connect)}, listen={_endpoints(listen)}): {e}"
-        ) from e
+    """Open a zenoh session. A session that only joins (a client, see make_config) needs an endpoint that
+    answers: it tries again every half second for join_timeout s (the service or router may be starting), then
+    fails with the endpoints it tried; a listening peer opens at once."""
+    cfg_mode = json.loads(make_config(mode, connect, listen, multicast=multicast).get_json("mode"))
+    end = time.monotonic() + max(0.0, join_timeout)
+    while True:
+        try:
+            return zenoh.open(make_config(mode, connect, listen, multicast=multicast))
+        except zenoh.ZError as e:
+            if cfg_mode != "client" or time.monotonic() >= end:
+                raise ConnectionError(
+                    f"zenoh {cfg_mode} session could not open (connect={_endpoints(connect)}, "
+                    f"listen={_endpoints(listen)}): {e}"
+                ) from e
+            time.sleep(0.5)
 
 
 def router_config(listen: str | Sequence[str] = (DEFAULT_ENDPOINT,), *, multicast: bool = False) -> zenoh.Config:
