@@ -131,14 +131,14 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     def median(samples: list) -> float:
         return float(np.median(samples)) if samples else 0.0
 
-    def median_error(seconds: float) -> float:
-        """The position error's median over `seconds` (one sample every 0.1 s): a rare excursion (docs/web.md,
-        "Known limits") does not decide it."""
+    def errors_over(seconds: float) -> list:
+        """The position error every 0.1 s for `seconds`: judged by its median, so that one excursion (docs/web.md,
+        "Known limits") does not decide it, and by its largest, so that the vehicle is not lost."""
         samples = []
         for _ in range(max(1, int(seconds / 0.1))):
             time.sleep(0.1)
             samples.append(position_error())
-        return median(samples)
+        return samples
 
     try:
         url = None
@@ -167,9 +167,10 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             click_button(page, "Start mission")
             wait_until(lambda: seen["status"].mission == "circle", 10, "circle started")
             wait_until(lambda: seen.get("plan") is not None and seen["plan"].name == "circle", 10, "circle plan")
-            time.sleep(12.0)                              # the move to its entry point, then circling
+            time.sleep(8.0)                               # the move to its entry point, then circling
             # tracking the circle: the position error small and the vehicle off the centre line
-            err_circling = median_error(1.0)
+            errs_circling = errors_over(4.0)
+            err_circling = median(errs_circling)
             r_circling = math.hypot(seen["state"].X[3], seen["state"].X[4])
             plots = uplot_canvases(page)
             before = [canvas_data_url(plots.nth(i)) for i in range(min(plots.count(), 3))]
@@ -178,10 +179,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             gamma_calm = median(seen["gamma"][max(0, n0 - 60):n0])
             click_button(page, "Apply perturbation")
             wait_until(lambda: any("perturbation sine set" in m for m in seen["events"]), 10, "sine on")
-            errs_sine = []
-            for _ in range(40):                          # 4 s, four periods of the sine
-                time.sleep(0.1)
-                errs_sine.append(position_error())
+            errs_sine = errors_over(4.0)                 # four periods of the sine
             gamma_sine = median(seen["gamma"][n0:])
             # one of HPC's three loops on the compensator plots instead of the total (3.13)-(3.15)
             select_dropdown(page, "Estimate", "smpc")
@@ -189,8 +187,9 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             select_dropdown(page, "Controller", "tluc-erlsm")
             click_button(page, "Fly this controller")
             wait_until(lambda: seen["status"].controller == "tluc-erlsm", 10, "controller switched")
-            time.sleep(2.0)
-            err_switched = median_error(1.0)
+            time.sleep(1.0)
+            errs_switched = errors_over(2.0)
+            err_switched = median(errs_switched)
             after = [canvas_data_url(plots.nth(i)) for i in range(len(before))]
             shot = screenshot(page, ARTIFACTS / "web-flight.png")
             plan_seen = seen["plan"]
@@ -208,18 +207,22 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     log = out_path.read_text()
     assert rc == 0, log[-3000:]
     assert status.armed and status.mode == "OFFBOARD" and not status.failsafe, status
-    print(f"\ncircle with hpc-erlsm: error {err_circling * 1e3:.1f} mm; sine on: error median "
+    worst = max(errs_circling + errs_sine + errs_switched)
+    print(f"\ncircle with hpc-erlsm: error median {err_circling * 1e3:.1f} mm; sine on: error median "
           f"{median(errs_sine) * 1e3:.1f} mm, max {max(errs_sine) * 1e3:.1f} mm, |Gamma_hat| attitude median "
-          f"{gamma_calm:.2f} -> {gamma_sine:.2f} rad/s^2; tluc-erlsm: error {err_switched * 1e3:.1f} mm")
-    assert r_circling > 0.1 and err_circling < 0.05, (r_circling, err_circling)   # on the circle, tracking it
+          f"{gamma_calm:.2f} -> {gamma_sine:.2f} rad/s^2; tluc-erlsm: error median {err_switched * 1e3:.1f} mm; "
+          f"largest error {worst * 1e3:.0f} mm")
+    assert r_circling > 0.1 and err_circling < 0.03, (r_circling, err_circling)   # on the circle, tracking it
     # the compensator takes the sine out: it sees it (its estimate's median grew 4.1-4.7 -> 14.5-20.3 rad/s^2 in
     # three runs) and the error
     # stays at millimetres (erlsm alone flies the same sine 0.3-1 m off, docs/offboard-service.md). Medians: with a
-    # software-rendered browser on the same 2 cores, HPC makes excursions of 0.1-0.2 m lasting about a second a
-    # few times a minute (docs/web.md, "Known limits"); the bound on the largest says it is not lost.
+    # software-rendered browser on the same 2 cores, HPC makes excursions of 0.1-0.2 m (once 0.36 m over a whole
+    # second, in CI) lasting about a second a few times a minute (docs/web.md, "Known limits"); the bound on the
+    # largest says it is not lost, and no failsafe tripped (above).
     assert gamma_sine > 1.5 * gamma_calm + 2.0, (gamma_calm, gamma_sine)
-    assert median(errs_sine) < 0.03 and max(errs_sine) < 0.5, errs_sine
-    assert err_switched < 0.1, err_switched
+    assert median(errs_sine) < 0.03, errs_sine
+    assert err_switched < 0.03, errs_switched
+    assert worst < 1.5, (errs_circling, errs_sine, errs_switched)
     assert -st.X[5] == pytest.approx(1.0, abs=0.15)
     assert len(before) >= 3 and any(a != b for a, b in zip(before, after, strict=True))     # the plots redraw
     assert shot.stat().st_size > 20_000
