@@ -27,8 +27,21 @@ class Stopped(BaseException):
     """SIGTERM, raised in the main thread like KeyboardInterrupt for SIGINT."""
 
 
+def _ignore_stop_signals() -> None:
+    """While landing: a second Ctrl-C or SIGTERM must not interrupt it. One stop often comes twice: a terminal
+    signals the whole process group, and `uv run` forwards the same signal to its child."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def _on_sigterm(signum, frame):
+    _ignore_stop_signals()            # first, so that the copy of this signal right behind it is not a second stop
     raise Stopped()
+
+
+def _on_sigint(signum, frame):
+    _ignore_stop_signals()
+    raise KeyboardInterrupt
 
 
 def _common(ap: argparse.ArgumentParser) -> None:
@@ -144,6 +157,7 @@ def offboard_main(argv) -> int:
         print(f"quadstation offboard: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGINT, _on_sigint)
     rc = EXIT_FAILED
     try:
         say(f"connecting to {args.connect} ...")
@@ -169,7 +183,7 @@ def offboard_main(argv) -> int:
         rc = _failure("offboard", exc)
     except (KeyboardInterrupt, Stopped) as stop:
         rc = 130 if isinstance(stop, KeyboardInterrupt) else 143
-        signal.signal(signal.SIGINT, signal.SIG_IGN)      # the landing is not interrupted twice
+        _ignore_stop_signals()                            # the landing is not interrupted twice
         _land_and_wait(svc, lambda m: print(m, flush=True))
     finally:
         svc.close()
@@ -218,6 +232,7 @@ def trial_main(argv) -> int:
     say = _say(args.quiet)
     results = []
     signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGINT, _on_sigint)
     try:
         for name in stacks:
             say(f"--- {name} ---")
@@ -378,6 +393,7 @@ def up_main(argv) -> int:
         print(f"quadstation up: {exc}", file=sys.stderr)
         return EXIT_CONFIG
     signal.signal(signal.SIGTERM, _on_sigterm)
+    signal.signal(signal.SIGINT, _on_sigint)
     listen = args.zenoh_listen or DEFAULT_ENDPOINT
     rc = EXIT_OK
     end = math.inf if args.duration is None else time.monotonic() + args.duration
@@ -419,7 +435,7 @@ def up_main(argv) -> int:
             rc = _failure("up", exc)
         except (KeyboardInterrupt, Stopped) as stop:
             rc = 130 if isinstance(stop, KeyboardInterrupt) else 143
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            _ignore_stop_signals()
         finally:
             if svc is not None:
                 try:
