@@ -223,7 +223,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     # software-rendered browser on the same 2 cores, HPC makes excursions of 0.1-0.2 m (once 0.36 m over a whole
     # second, in CI) lasting about a second a few times a minute (docs/web.md, "Known limits"); the bound on the
     # largest says it is not lost, and no failsafe tripped (above).
-    assert gamma_sine > 1.5 * gamma_calm, (gamma_calm, gamma_sine)        # measured 1.5-4.4x
+    assert gamma_sine > 1.5 * gamma_calm, (gamma_calm, gamma_sine)        # measured 2.2-4.8x in eight runs
     # after the in-flight switch only "not lost" is asserted: in one fresh-clone CI run tluc-erlsm flew 0.66 m off
     # (median over 2 s) beside the browser, where other runs gave 0.6-21 mm (docs/web.md, "Known limits")
     assert worst < 1.5, (errs_circling, errs_sine, errs_switched)
