@@ -163,39 +163,23 @@ def write_plots(f: Flight, out: Path) -> list[Path]:
     paths.append(_save(fig, out / f"{f.vehicle}-trajectory.png", plt))
     te = np.array([e[0] for e in f.errors]) if f.errors else np.zeros(0)
     E = np.array([e[1] for e in f.errors]) if f.errors else np.zeros((0, 6))
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
-    for i, lab in ((3, "e_x"), (4, "e_y"), (5, "e_z")):
-        a1.plot(te, E[:, i] if len(E) else [], label=lab)
-    for i, lab in ((0, "e_phi"), (1, "e_theta"), (2, "e_psi")):
-        a2.plot(te, E[:, i] if len(E) else [], label=lab)
-    a1.set(ylabel="m", title="tracking errors")
-    a2.set(xlabel="t (s)", ylabel="rad")
-    a1.legend()
-    a2.legend()
-    paths.append(_save(fig, out / f"{f.vehicle}-errors.png", plt))
     tc, U = series(f.control)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
-    if len(tc):
-        a1.plot(tc, U[:, 0], label="u1")
-        for i in (1, 2, 3):
-            a2.plot(tc, U[:, i], label=f"u{i + 1}")
-    a1.set(ylabel="N", title="control")
-    a2.set(xlabel="t (s)", ylabel="N m")
-    a1.legend()
-    a2.legend()
-    paths.append(_save(fig, out / f"{f.vehicle}-control.png", plt))
     tg, G = series(f.compensator)
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
-    if len(tg):
-        for i, lab in ((0, "phi"), (1, "theta"), (2, "psi")):
-            a1.plot(tg, G[:, i], label=lab)
-        for i, lab in ((3, "x"), (4, "y"), (5, "z")):
-            a2.plot(tg, G[:, i], label=lab)
-    a1.set(ylabel="rad/s^2", title="compensator estimate (total)")
-    a2.set(xlabel="t (s)", ylabel="m/s^2")
-    a1.legend()
-    a2.legend()
-    paths.append(_save(fig, out / f"{f.vehicle}-compensator.png", plt))
+    for name, t, v, top, bottom, title, units in (
+        ("errors", te, E, ((3, "e_x"), (4, "e_y"), (5, "e_z")), ((0, "e_phi"), (1, "e_theta"), (2, "e_psi")),
+         "tracking errors", ("m", "rad")),
+        ("control", tc, U, ((0, "u1"),), ((1, "u2"), (2, "u3"), (3, "u4")), "control", ("N", "N m")),
+        ("compensator", tg, G, ((0, "phi"), (1, "theta"), (2, "psi")), ((3, "x"), (4, "y"), (5, "z")),
+         "compensator estimate (total)", ("rad/s^2", "m/s^2")),
+    ):
+        fig, axes = plt.subplots(2, 1, figsize=(11, 6), sharex=True)
+        for ax, cols in zip(axes, (top, bottom), strict=True):
+            for i, lab in cols:
+                ax.plot(t, v[:, i] if len(t) else [], label=lab)
+            ax.legend()
+        axes[0].set(ylabel=units[0], title=title)
+        axes[1].set(xlabel="t (s)", ylabel=units[1])
+        paths.append(_save(fig, out / f"{f.vehicle}-{name}.png", plt))
     return paths
 
 
