@@ -1121,27 +1121,27 @@ class OffboardService:
         self.event(f"mission {self.plan.name} resumed")
         return True, "mission resumed"
 
-    def land(self) -> tuple[bool, str]:
+    def _hand_over(self, send: Callable[..., object], verb: str, event: str, reply: str) -> tuple[bool, str]:
+        """Give the vehicle to one of its own landing modes; the offboard setpoints stop mattering once it left
+        OFFBOARD, and the service's phase is "landing" until it disarms."""
         try:
-            self.mav.land(timeout=1.0, retries=2)
+            send(timeout=1.0, retries=2)
         except (CommandError, CommandTimeout) as exc:
-            return False, f"the vehicle refused to land: {exc}"
+            return False, f"the vehicle refused to {verb}: {exc}"
         self.phase = "landing"
-        self.event("landing (the autopilot's own land mode)")
-        return True, "landing"
+        self.event(event)
+        return True, reply
+
+    def land(self) -> tuple[bool, str]:
+        return self._hand_over(self.mav.land, "land", "landing (the autopilot's own land mode)", "landing")
 
     def return_home(self) -> tuple[bool, str]:
-        """Hand the vehicle to its own return-to-launch (it climbs to its return altitude, flies home and lands:
-        PX4 and the sim AUTO.RTL, ArduPilot RTL); the offboard setpoints stop mattering once it left OFFBOARD."""
+        """The vehicle's own return-to-launch: it climbs to its return altitude, flies home and lands (PX4 and the
+        sim AUTO.RTL, ArduPilot RTL)."""
         if not self.armed:
             return False, "not armed: nothing to return"
-        try:
-            self.mav.rtl(timeout=1.0, retries=2)
-        except (CommandError, CommandTimeout) as exc:
-            return False, f"the vehicle refused to return: {exc}"
-        self.phase = "landing"
-        self.event("returning to launch (the autopilot's own RTL), then landing")
-        return True, "returning to launch"
+        return self._hand_over(self.mav.rtl, "return", "returning to launch (the autopilot's own RTL), then landing",
+                               "returning to launch")
 
     def set_controller(self, name: str) -> tuple[bool, str]:
         if name == self.controller_name:
