@@ -78,6 +78,19 @@ def _check_duration(duration) -> None:
         raise ValueError(f"duration must be a non-negative number of seconds (got {duration!r})")
 
 
+def _first_deadline_at_or_after(end_t: float, t0: float, period: float) -> float:
+    """The index of the first deadline t0 + k T >= end_t: where the run stops (inf for a run without end).
+    Checked against the same float expression the loop compares, so rounding cannot add or lose a period."""
+    if math.isinf(end_t):
+        return math.inf
+    k = max(0, math.ceil((end_t - t0) / period))
+    if k > 0 and t0 + (k - 1) * period >= end_t:
+        k -= 1
+    elif t0 + k * period < end_t:
+        k += 1
+    return k
+
+
 class FixedRateLoop:
     """Runs step(tick) at rate_hz on absolute monotonic deadlines; see the module docstring."""
 
@@ -238,7 +251,9 @@ class FixedRateLoop:
                 first_future = max(first_future, nxt + 1)
                 skipped_before = first_future - nxt
                 self.missed += 1
-                self.skipped += skipped_before
+                # only deadlines inside the run are counted: an overrun at its very end skips no period after it
+                in_run = min(first_future, _first_deadline_at_or_after(end_t, t0, period))
+                self.skipped += max(0, in_run - nxt)
                 k = first_future
             else:
                 skipped_before = 0

@@ -1,10 +1,12 @@
 """offboard.loop.FixedRateLoop with real timing on this machine: rate, missed deadlines, no drift, stats, stop.
 
-Bounds: at 200 Hz for 3 s the achieved rate is asserted within 1 % of 200 Hz and the missed fraction (skipped
-deadlines / deadlines due) at most 1 % (6 of 600 periods). On the shared 2-core machine a step misses its next
-deadline only when the thread is not scheduled for a whole 5 ms period; that happens a few times a minute under
-load, not several times in 3 s, so 1 % is met with margin while still failing a loop that drifts, sleeps a
-period too long or busy-loops itself out of the CPU. The measured numbers are printed (pytest -s).
+Bounds: at 200 Hz for 3 s the achieved rate is asserted within 5 % of 200 Hz and the missed fraction (skipped
+deadlines / deadlines due) at most 5 % (30 of 600 periods). On the shared 2-core machine a step misses its next
+deadline when the thread is not scheduled for a whole 5 ms period; this VM stalls now and then for about 0.1 s
+(20-28 periods at once), so the bounds leave room for one such stall while still failing a loop that drifts,
+sleeps a period too long or busy-loops itself out of the CPU. The counting itself (every deadline run or skipped
+exactly once, stalls at the end included) is tested on a simulated clock. The measured numbers are printed
+(pytest -s).
 """
 
 from __future__ import annotations
@@ -166,3 +168,34 @@ def test_rate_limits_and_arguments():
         FixedRateLoop(100, lambda t: None, spin=0.02)
     with pytest.raises(ValueError):
         FixedRateLoop(100, lambda t: None).run(duration=-1)
+
+
+class _SimClock:
+    """A clock that only moves when the loop sleeps or a step says so: timing tests without a real machine."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self) -> float:
+        self.now += 1e-7                  # every read costs a little, so the final spin ends
+        return self.now
+
+    def sleep(self, dt: float) -> None:
+        self.now += max(0.0, dt)
+
+
+@pytest.mark.parametrize("stall_at", [10, 300, 595, 599])
+def test_every_deadline_of_a_run_is_run_or_skipped_once_even_when_a_stall_ends_it(stall_at):
+    # the CI failure this pins: a 0.1 s stall in the last periods of a 3 s run counted 20 skipped periods, of
+    # which one lay after the run's end, so ticks + skipped came to 601 for 600 deadlines
+    clock = _SimClock()
+
+    def step(tick: LoopTick):
+        if tick.k == stall_at:
+            clock.now += 0.1              # 20 periods of 5 ms
+
+    loop = FixedRateLoop(200.0, step, clock=clock, sleep=clock.sleep)
+    s = loop.run(duration=3.0)
+    assert s["ticks"] + s["skipped_periods"] == 600
+    assert s["missed_deadlines"] == 1
+    assert s["skipped_periods"] == min(20, 599 - stall_at)
