@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from gcs.realtime import RealtimeResult, check_priority, request_realtime  # noqa: E402
+
 M = mavlink2
 URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcp://HOST:PORT", "serial:///dev/DEVICE:BAUD")
 HEALTH_PERIOD = 0.1          # s between link-health checks
@@ -439,7 +441,9 @@ class Link:
 
     def __init__(self, url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
                  heartbeat_hz: float = 1.0, mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
-                 on_event: Callable[[LinkEvent], None] | None = None):
+                 on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None):
+        self.priority = check_priority(priority)
+        self.realtime: RealtimeResult | None = None   # what the reader thread got (priority given)
         if not 1 <= int(sysid) <= 255 or not 0 <= int(compid) <= 255:
             raise ValueError(f"sysid must be 1..255 and compid 0..255 (got {sysid}, {compid})")
         if not (heartbeat_hz >= 0 and timeout > 0):
@@ -467,6 +471,7 @@ class Link:
         self._expectations: list[Expectation] = []
         self._callbacks: list[_Callback] = []
         self._filters: list[Callable] = []
+        self._taps: tuple[Callable[[bytes], None], ...] = ()     # replaced whole, read without the lock
         self._collectors: list[TextCollector] = []
         self._chunks: dict[tuple[int, int, int], list] = {}
         self._vehicle_cond = threading.Condition()
@@ -502,6 +507,8 @@ class Link:
             if ok:
                 self.counters.tx_messages += 1
                 self.counters.tx_bytes += len(buf)
+                if self._taps:
+                    self._tap(buf)
             else:
                 self.counters.tx_failed += 1
         return ok
@@ -551,6 +558,25 @@ class Link:
                 if fn in self._filters:
                     self._filters.remove(fn)
         return remove
+
+    def add_tap(self, fn: Callable[[bytes], None]) -> Callable[[], None]:
+        """fn(frame) with every whole MAVLink frame the link receives (before receive filters: what came over
+        the wire) and sends, as raw bytes, e.g. a gcs.tlog.TlogTap. Called on the reader thread and on the
+        senders' threads, so it must be quick and thread-safe; its exceptions are counted in callback_errors."""
+        with self._sub_lock:
+            self._taps = (*self._taps, fn)
+
+        def remove() -> None:
+            with self._sub_lock:
+                self._taps = tuple(t for t in self._taps if t is not fn)
+        return remove
+
+    def _tap(self, frame: bytes) -> None:
+        for fn in self._taps:
+            try:
+                fn(frame)
+            except Exception:
+                self.counters.callback_errors += 1
 
     def texts(self, sysid: int | None = None) -> TextCollector:
         """Collect STATUSTEXTs (chunks reassembled) from now on; a context manager."""
@@ -640,6 +666,8 @@ class Link:
 
     # --- the reader thread -------------------------------------------------------------------------------------
     def _run(self) -> None:
+        if self.priority is not None:      # a control loop that waits on this thread's measurements runs under
+            self.realtime = request_realtime(self.priority)     # SCHED_FIFO: so must the thread (gcs.realtime)
         now = time.monotonic()
         next_hb = now if self.heartbeat_period else float("inf")
         next_health = now + HEALTH_PERIOD
@@ -682,6 +710,8 @@ class Link:
                 continue
             if addr is not None:
                 self._t.note(msg.get_srcSystem(), addr)
+            if self._taps:
+                self._tap(msg.get_msgbuf())
             self._dispatch(msg)
 
     def _dispatch(self, msg) -> None:
@@ -767,10 +797,11 @@ class Link:
 
 def connect(url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, heartbeat_hz: float = 1.0,
             mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
-            on_event: Callable[[LinkEvent], None] | None = None) -> Link:
-    """Open a MAVLink 2 link (see URL_FORMS); `timeout` is the HEARTBEAT silence that makes a vehicle lost."""
+            on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None) -> Link:
+    """Open a MAVLink 2 link (see URL_FORMS); `timeout` is the HEARTBEAT silence that makes a vehicle lost;
+    `priority`: SCHED_FIFO for the reader thread (gcs.realtime), the outcome in link.realtime."""
     return Link(url, sysid=sysid, compid=compid, heartbeat_hz=heartbeat_hz, mav_type=mav_type, timeout=timeout,
-                on_event=on_event)
+                on_event=on_event, priority=priority)
 
 
 def command_name(cmd: int) -> str:

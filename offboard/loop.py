@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from gcs.realtime import RealtimeResult, check_priority, request_realtime
+
 DEFAULT_SPIN = 2e-4        # s: the final busy wait before a deadline (bounded by this, never longer)
 SLEEP_CHUNK = 0.05         # s: a long sleep is cut into chunks so stop() is seen within this
 
@@ -96,7 +98,8 @@ class FixedRateLoop:
 
     def __init__(self, rate_hz: float, step: Callable[[LoopTick], None], *, max_rate: float = 1000.0,
                  clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
-                 spin: float = DEFAULT_SPIN, window: int = 4000, name: str = "offboard-loop"):
+                 spin: float = DEFAULT_SPIN, window: int = 4000, name: str = "offboard-loop",
+                 priority: int | None = None):
         try:
             rate = float(rate_hz)
         except (TypeError, ValueError):
@@ -111,6 +114,8 @@ class FixedRateLoop:
             raise ValueError("window must hold at least 2 periods")
         self.rate = rate
         self.period = 1.0 / rate
+        self.priority = check_priority(priority)      # SCHED_FIFO for start()'s thread (gcs.realtime)
+        self.realtime: RealtimeResult | None = None   # what start()'s thread got
         self.step = step
         self.clock = clock
         self.sleep = sleep
@@ -270,7 +275,8 @@ class FixedRateLoop:
         self._realign = float(t0)
 
     def start(self, duration: float | None = None, t0: float | None = None) -> FixedRateLoop:
-        """Run in a daemon thread; stop() ends it. A step's exception is kept in .error and ends the loop."""
+        """Run in a daemon thread; stop() ends it. A step's exception is kept in .error and ends the loop. With
+        `priority` the thread first asks for SCHED_FIFO at it (gcs.realtime; the outcome in .realtime)."""
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError("loop already running")
         _check_duration(duration)
@@ -278,6 +284,8 @@ class FixedRateLoop:
         self.error = None
 
         def target():
+            if self.priority is not None:
+                self.realtime = request_realtime(self.priority)
             try:
                 self._run(duration, None, None, t0)
             except BaseException as exc:   # kept for the owner; the thread must not die silently

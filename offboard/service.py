@@ -40,7 +40,9 @@ from gcs.commands import CommandError, CommandTimeout
 from gcs.link import Link, LinkError, LinkEvent, connect
 from gcs.link import M as mavlink2
 from gcs.params import ParamClient, ParamError
+from gcs.realtime import check_priority
 from gcs.telemetry.schemas import EventMsg, LoopMsg, PlanMsg, StatusMsg
+from gcs.tlog import TlogTap
 from offboard.adapters import (
     AdapterConfigError,
     ArduPilotAttitudeAdapter,
@@ -80,6 +82,9 @@ CONTROLS_MATCH = 2e-6        # controls equal after the float32 round trip throu
 PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
 STATUS_PERIOD = 0.5          # s between periodic status samples
 PLAN_PERIOD = 2.0            # s between periodic plan samples (a display that joins late draws the plan)
+TLOG_PERIOD = 0.1            # s between batches of raw link traffic on quad/<vehicle>/link/tlog (gcs.tlog)
+TLOG_HOLD = 2.0              # s of raw link traffic kept while no recorder subscribes
+SESSION_LINGER = 0.2         # s between the last telemetry put and closing the zenoh session
 PLAN_POINTS = 400            # points of a plan's path on the plan topic
 
 
@@ -119,6 +124,7 @@ class ServiceConfig:
     ground_compensator: str = "auto"       # "reset-at-liftoff", "hold" (zero until liftoff), auto (_ground_mode)
     measurement_sync: bool = True          # built-in sim, real time: one law step per new measurement, and the
                                            # compensators told the input the vehicle applied (docs/offboard-loop.md)
+    realtime_priority: int | None = None   # SCHED_FIFO priority of the loop thread (gcs.realtime); None: off
 
     def validate(self) -> None:
         try:
@@ -131,6 +137,10 @@ class ServiceConfig:
             raise ConfigError(f"--level must be one of {', '.join(LEVELS)} (got {self.level!r})")
         if self.controller not in available():
             raise ConfigError(f"unknown controller {self.controller!r}; known: {', '.join(available())}")
+        try:
+            check_priority(self.realtime_priority)
+        except ValueError as exc:
+            raise ConfigError(f"--realtime-priority: {exc}") from None
         if self.phase is None:
             self.phase = min(0.001, 0.25 / rate)
         if not (0.0 <= self.phase < 1.0 / rate):
@@ -193,6 +203,9 @@ class OffboardService:
         self.controller = self._build_controller(config.controller)
         self.controller_name = config.controller
         self.on_event = on_event
+        self._tlog_tap = TlogTap()              # the raw link traffic (_pump_tlog)
+        self._tlog_lock = threading.Lock()
+        self._tlog_last = self._tlog_kept = time.monotonic()
         self.watchdog = Watchdog(config.watchdog, self.period)
         self.assembler = StateAssembler(system=config.sysid)
         self._state_lock = threading.Lock()
@@ -289,9 +302,12 @@ class OffboardService:
     def start(self) -> OffboardService:
         cfg = self.config
         try:
-            self.link = connect(cfg.connect, timeout=cfg.link_timeout, on_event=self._link_event)
+            self.link = connect(cfg.connect, timeout=cfg.link_timeout, on_event=self._link_event,
+                                priority=cfg.realtime_priority)
         except (LinkError, ValueError, OSError) as exc:
             raise ConfigError(f"--connect {cfg.connect}: {exc}") from None
+        if cfg.telemetry:                         # the raw traffic for recorders, from the first frame (_pump_tlog)
+            self.link.add_tap(self._tlog_tap)
         info = self.link.wait_vehicle(cfg.sysid, timeout=cfg.vehicle_timeout)
         if info is None:
             self.close()
@@ -322,6 +338,10 @@ class OffboardService:
         if self._reports_applied() and cfg.measurement_sync:
             self.link.subscribe(("ACTUATOR_CONTROL_TARGET",), self._on_applied, sysid=self.sysid)
         self._request_streams()
+        try:
+            self.mav.home_position(timeout=0.5)       # heard once now; the vehicle re-sends it when it changes
+        except (CommandError, CommandTimeout):
+            self.event("the vehicle sent no HOME_POSITION: its home stays unknown on the status topic", "warning")
         if cfg.telemetry:
             self._open_telemetry()
         if cfg.lockstep:
@@ -430,8 +450,13 @@ class OffboardService:
         # and there, each period's measurement is one of the vehicle's control periods: sync on it
         self._sync = self._phase_watch and self.config.measurement_sync
         self.loop = FixedRateLoop(self.config.rate, self._step, name=f"offboard-{self.config.name}",
-                                  window=self.config.loop_window)
+                                  window=self.config.loop_window, priority=self.config.realtime_priority)
         self.loop.start(t0=t0)
+        if self.config.realtime_priority is not None:
+            self._wait_for(lambda: self.loop.realtime is not None, 1.0)
+            rt = self.loop.realtime
+            self.event(f"loop: {rt if rt is not None else 'real-time request not answered within 1 s'}",
+                       "info" if rt is not None and rt.granted else "warning")
 
     def close(self) -> None:
         if self._closed:
@@ -442,6 +467,14 @@ class OffboardService:
                 self.loop.stop()
             except RuntimeError as exc:
                 log.error("%s", exc)
+        if self._telemetry is not None:
+            try:
+                self._pump_tlog(final=True)
+            except Exception:  # noqa: BLE001 - closing is best effort
+                pass
+            # zenoh's put only queues; a session closed right behind the last puts lost the final .tlog batch
+            # (1 of 2801 setpoints missing in one recorded lockstep flight): give them time to leave
+            time.sleep(SESSION_LINGER)
         for thing in (self._commands_server, self._telemetry):
             if thing is not None:
                 try:
@@ -768,6 +801,28 @@ class OffboardService:
                 except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
                     self.telemetry_errors += 1
                     log.debug("telemetry failed: %s", exc)
+            try:
+                self._pump_tlog()
+            except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
+                self.telemetry_errors += 1
+                log.debug("tlog failed: %s", exc)
+
+    def _pump_tlog(self, final: bool = False) -> None:
+        """The raw link traffic for recorders (quad/<vehicle>/link/tlog, gcs.tlog): every frame since the link
+        opened is tapped, and published in batches every TLOG_PERIOD s (and at close) while a subscriber matches.
+        With none, the last TLOG_HOLD s are kept, so a recorder that was there first (whose match zenoh reports
+        a moment after the session opens) still gets the link from its first frame."""
+        now = time.monotonic()
+        if not final and now - self._tlog_last < TLOG_PERIOD:
+            return
+        self._tlog_last = now
+        with self._tlog_lock:
+            if self._telemetry.tlog_matching():
+                self._telemetry.publish_tlog(self._tlog_tap.take())
+                self._tlog_kept = now
+            elif now - self._tlog_kept > TLOG_HOLD:
+                self._tlog_tap.clear()
+                self._tlog_kept = now
 
     def _publish_loop(self, t: float) -> None:
         loop = self.loop
@@ -840,7 +895,14 @@ class OffboardService:
             controller=self.controller_name, mission=mission, progress=progress,
             failsafe=self.failsafe, autopilot=self.autopilot.kind if self.autopilot else "",
             paused=self._paused is not None, battery=self.battery[0], voltage=self.battery[1],
-            phase=self.phase if self.phase != "connecting" else ""))
+            phase=self.phase if self.phase != "connecting" else "", home=self.home()))
+
+    def home(self) -> list[float]:
+        """The vehicle's home [lat, lon deg, alt m AMSL] from its last HOME_POSITION (NaN until one is heard)."""
+        h = self.link.latest(self.sysid, "HOME_POSITION") if self.link is not None else None
+        if h is None:
+            return [math.nan] * 3
+        return [h.latitude * 1e-7, h.longitude * 1e-7, h.altitude * 1e-3]
 
     # --- vehicle status -----------------------------------------------------------------------------------------------
     @property

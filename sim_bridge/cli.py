@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seed of noise and gusts (vehicle i uses SEED+i)")
     ap.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                     help="set a parameter at start (repeatable), e.g. --param MIS_TAKEOFF_ALT=1")
+    ap.add_argument("--realtime-priority", type=int, default=None, metavar="N",
+                    help="run each vehicle's thread under SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE or "
+                         "an rtprio limit; if refused the vehicle runs at normal priority and says so)")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of wall time")
     ap.add_argument("--stats", metavar="PATH", default=None, help="write loop and link counters as JSON at exit")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
@@ -108,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
                        gcs_port=args.gcs_port, api_port=args.api_port, gcs_local_port=args.gcs_local_port or 0,
                        api_local_port=args.api_local_port or 0, tcp_port=args.tcp, bind=args.bind,
                        lockstep=args.lockstep, home=args.home, rate=args.rate, physics_rate=args.physics_rate,
-                       seed=args.seed, speed=args.speed, params=dict(args.param))
+                       seed=args.seed, speed=args.speed, params=dict(args.param),
+                       realtime_priority=args.realtime_priority)
     try:
         config.validate()
         server = SimServer(config)
@@ -133,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     server.start()
     if not args.quiet:
         print(server.describe(), flush=True)
+    if args.realtime_priority is not None:
+        _report_realtime(server, args.quiet)
     t_end = None if args.duration is None else time.monotonic() + args.duration
     try:
         while not stop.is_set():
@@ -157,6 +163,20 @@ def main(argv: list[str] | None = None) -> int:
             print(f"vehicle {s['sysid']}: {s['steps']} steps, {s['sim_time']:.1f} s simulated, "
                   f"{s['missed_deadlines']} missed deadlines, {dropped} frames dropped", flush=True)
     return 0
+
+
+def _report_realtime(server, quiet: bool) -> None:
+    """Say what each vehicle's thread got: a refusal on stderr even when quiet (it flies, at normal priority)."""
+    end = time.monotonic() + 1.0
+    while time.monotonic() < end and any(rt.realtime is None for rt in server.runtimes):
+        time.sleep(0.01)
+    for rt in server.runtimes:
+        got = rt.realtime
+        if got is None or not got.granted:
+            print(f"{PROG}: vehicle {rt.sysid}: {got or 'no answer to the real-time request'}", file=sys.stderr,
+                  flush=True)
+        elif not quiet:
+            print(f"vehicle {rt.sysid}: {got}", flush=True)
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.realtime import check_priority, request_realtime
 from offboard.model.vehicle import Vehicle, load_vehicle
 from sim_bridge.mavlink.commands import CommandHandler
 from sim_bridge.mavlink.identity import Identity, ModeError, decode_custom_mode, mode_from_px4
@@ -82,6 +83,7 @@ class SimConfig:
     seed: int = 0
     speed: float = 1.0                    # simulated seconds per wall second in real time (PX4_SIM_SPEED_FACTOR)
     params: dict = field(default_factory=dict)   # initial parameter values by MAVLink name
+    realtime_priority: int | None = None  # SCHED_FIFO priority of each vehicle's thread (gcs.realtime)
 
     def validate(self) -> None:
         problems = []
@@ -113,6 +115,10 @@ class SimConfig:
         lat, lon, alt = self.home
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
             problems.append(f"home {self.home} is not latitude, longitude, altitude")
+        try:
+            check_priority(self.realtime_priority)
+        except ValueError as exc:
+            problems.append(str(exc))
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -148,6 +154,7 @@ class VehicleRuntime:
         self.vehicle.mission = self.mission
         self._sock_link = {}
         # loop statistics
+        self.realtime = None                  # what run()'s request for real-time scheduling got
         self.missed_deadlines = 0
         self.skipped_periods = 0
         self.max_lateness = 0.0
@@ -212,6 +219,7 @@ class VehicleRuntime:
             "armed": v.armed, "missed_deadlines": self.missed_deadlines, "skipped_periods": self.skipped_periods,
             "max_lateness_ms": 1000.0 * self.max_lateness, "load": self.telemetry.load,
             "lockstep_ticks": self.lockstep_ticks, "messages": self.messages_handled, "errors": self.errors,
+            "scheduling": None if self.realtime is None else self.realtime.detail,
             "setpoints": v.offboard.count, "setpoints_rejected": v.offboard.rejected,
             "setpoints_ignored": v.offboard.ignored, "commands": dict(self.commands.counts),
             "links": {lk.name: lk.counters.as_dict() for lk in self.links},
@@ -398,6 +406,7 @@ class VehicleRuntime:
             self._load_window = (now, self.busy_time)
 
     def run(self) -> None:
+        self.realtime = request_realtime(self.config.realtime_priority)
         try:
             if self.config.lockstep:
                 self._run_lockstep()

@@ -10,6 +10,7 @@ import os
 import signal
 import subprocess
 import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -19,6 +20,7 @@ from gcs.telemetry.bus import TelemetryPublisher
 from gcs.telemetry.recorder import McapRecorder, json_schema, read_messages
 from gcs.telemetry.schemas import SCHEMAS, ErrorsMsg, LoopMsg, StateMsg, decode
 from gcs.telemetry.session import open_session
+from gcs.tlog import read_tlog
 from sim_bridge.process import free_udp_port, quadstation_command, terminate
 
 
@@ -258,3 +260,14 @@ def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
     assert pngs == ["rep1-compensator.png", "rep1-control.png", "rep1-errors.png", "rep1-trajectory.png"]
     assert all((tmp_path / "rep" / p).stat().st_size > 10_000 for p in pngs)
     assert "rep1-trajectory.png" in (tmp_path / "rep" / "report.md").read_text()
+    # the raw MAVLink of the same flight, beside the MCAP, read by pymavlink's tlog reader
+    tlog = read_tlog(tmp_path / "trial-rep1.tlog")
+    kinds = Counter((m.get_srcSystem(), m.get_type()) for _, m in tlog)
+    print(f"\ntlog: {len(tlog)} frames; {kinds.most_common(8)}; lockstep periods {out['loop']}")
+    assert rec.tlogs["rep1"].frames == len(tlog) and rec.bad_tlog == 0
+    setpoints = kinds[(245, "SET_ACTUATOR_CONTROL_TARGET")]
+    assert setpoints >= out["loop"]["lockstep_periods"]          # every period's setpoint went over the link
+    state = kinds[(1, "ODOMETRY")] + kinds[(1, "ATTITUDE")]        # the vehicle's measurement of each period
+    assert state >= out["loop"]["lockstep_periods"] and kinds[(1, "HEARTBEAT")] >= 1 and kinds[(245, "HEARTBEAT")] >= 1
+    stamps = [t for t, _ in tlog]
+    assert stamps[0] <= stamps[-1] and abs(stamps[-1] - time.time()) < 120.0

@@ -26,6 +26,7 @@ import zenoh
 
 from gcs.telemetry.schemas import (
     COMMAND_SCHEMAS,
+    TLOG_ENCODING,
     TOPIC_SCHEMAS,
     CommandReply,
     Payload,
@@ -36,6 +37,7 @@ from gcs.telemetry.schemas import (
     encode,
     from_dict,
     key,
+    tlog_key,
     validate_vehicle,
 )
 
@@ -82,6 +84,8 @@ class TelemetryPublisher:
             self._pubs[topic] = session.declare_publisher(key(self.vehicle, topic), encoding=enc)
             if self.display_period is not None:
                 self._display[topic] = session.declare_publisher(display_key(self.vehicle, topic), encoding=enc)
+        self._tlog = session.declare_publisher(tlog_key(self.vehicle), encoding=zenoh.Encoding(TLOG_ENCODING))
+        self.tlog_bytes = 0
 
     def publish(self, topic: str, payload: Payload, *, now: float | None = None) -> bool:
         """Put ``payload`` on its topic; also on the display key if the decimation allows. Returns the latter."""
@@ -102,13 +106,23 @@ class TelemetryPublisher:
             return True
         return False
 
+    def publish_tlog(self, data: bytes) -> None:
+        """A batch of .tlog bytes (gcs.tlog) on quad/<vehicle>/link/tlog: the raw MAVLink link traffic."""
+        if data:
+            self._tlog.put(data)
+            self.tlog_bytes += len(data)
+
+    def tlog_matching(self) -> bool:
+        """True while a subscriber (a recorder) matches quad/<vehicle>/link/tlog: only then is traffic tapped."""
+        return bool(self._tlog.matching_status.matching)
+
     def matching(self, topic: str, display: bool = False) -> bool:
         """True once a subscriber matches the topic's (or its display copy's) key."""
         pub = (self._display if display else self._pubs)[topic]
         return bool(pub.matching_status.matching)
 
     def close(self) -> None:
-        for p in (*self._pubs.values(), *self._display.values()):
+        for p in (*self._pubs.values(), *self._display.values(), self._tlog):
             try:
                 p.undeclare()
             except zenoh.ZError:

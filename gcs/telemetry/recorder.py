@@ -15,6 +15,10 @@ short (the process killed, the machine off) still reads up to its last complete 
 (read_messages(..., tolerate_truncation)).
 The decimated display copies (quad/<v>/display/...) are the same samples again and are skipped unless
 with_display=True.
+
+Raw MAVLink link traffic (quad/<v>/link/tlog, published by the offboard service while someone subscribes) is not
+JSON and does not go into the MCAP: each vehicle's goes to a .tlog beside it, `<stem>-<vehicle>.tlog`
+(gcs.tlog; pymavlink's mavlogdump and MAVExplorer read it), appended and flushed batch by batch.
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ from pathlib import Path
 import orjson
 import zenoh
 
-from gcs.telemetry.schemas import SCHEMAS, Payload, parse_key
+from gcs.telemetry.schemas import SCHEMAS, TLOG, Payload, parse_key
+from gcs.tlog import TlogWriter
 
 CHUNK_BYTES = 128 * 1024      # of JSON: about 0.4 s of one vehicle's full-rate telemetry
 QUEUE_LIMIT = 2_000_000       # samples waiting for the writer before new ones are counted as dropped
@@ -81,7 +86,9 @@ class McapRecorder:
         self.counts: dict[str, int] = {}
         self.dropped = 0
         self.skipped = 0                      # display copies not recorded
+        self.bad_tlog = 0                     # link/tlog samples that were not .tlog bytes
         self.bytes = 0
+        self.tlogs: dict[str, TlogWriter] = {}   # vehicle -> its .tlog (raw MAVLink traffic)
         self._file = self.path.open("wb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library=LIBRARY)
@@ -102,11 +109,16 @@ class McapRecorder:
         if not self.with_display and "/display/" in key:
             self.skipped += 1
             return
+        self.add(key, sample.payload.to_bytes(), now)
+
+    def add(self, key: str, data: bytes, log_ns: int) -> bool:
+        """Queue one sample for the writer (any thread); False (counted in `dropped`) if the queue is full."""
         if len(self._q) >= QUEUE_LIMIT:
             self.dropped += 1
-            return
-        self._q.append((key, sample.payload.to_bytes(), now))
+            return False
+        self._q.append((key, data, log_ns))
         self._ready.set()
+        return True
 
     # --- the writer's thread ------------------------------------------------------------------------------------
     def _run(self) -> None:
@@ -123,7 +135,10 @@ class McapRecorder:
         while q:
             key, data, log_ns = q.popleft()
             with self._lock:
-                self._write(key, data, log_ns)
+                if key.endswith("/" + TLOG):
+                    self._write_tlog(key, data)
+                else:
+                    self._write(key, data, log_ns)
             wrote = True
         if wrote:
             with self._lock:
@@ -167,6 +182,19 @@ class McapRecorder:
         self.counts[key] = n + 1
         self.bytes += len(data)
 
+    def tlog_path(self, vehicle: str) -> Path:
+        return self.path.with_name(f"{self.path.stem}-{vehicle}.tlog")
+
+    def _write_tlog(self, key: str, data: bytes) -> None:
+        vehicle = parse_key(key)[0]
+        w = self.tlogs.get(vehicle)
+        if w is None:
+            w = self.tlogs[vehicle] = TlogWriter(self.tlog_path(vehicle))
+        try:
+            w.write(data)
+        except ValueError:             # not .tlog bytes: counted, never written half
+            self.bad_tlog += 1
+
     @property
     def recorded(self) -> int:
         return sum(self.counts.values())
@@ -184,6 +212,8 @@ class McapRecorder:
             self._drain()
             self._writer.finish()
         self._file.close()
+        for w in self.tlogs.values():
+            w.close()
 
 
 def read_messages(path: str | Path, *, tolerate_truncation: bool = True):
@@ -258,4 +288,6 @@ def record_main(argv=None) -> int:
     keys = len(rec.counts)
     print(f"recorded {rec.recorded} samples on {keys} keys ({rec.bytes / 1e6:.1f} MB of JSON) to {path}; "
           f"dropped {rec.dropped}", flush=True)
+    for vehicle, w in sorted(rec.tlogs.items()):
+        print(f"raw MAVLink of {vehicle}: {w.frames} frames ({w.bytes / 1e6:.1f} MB) to {w.path}", flush=True)
     return 0

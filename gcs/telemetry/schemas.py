@@ -221,7 +221,7 @@ class StatusMsg(Payload):
     """quad/<vehicle>/status: link, arming, mode, controller, mission progress, failsafe."""
 
     schema: ClassVar[str] = "status"
-    version: ClassVar[str] = "1.1"
+    version: ClassVar[str] = "1.2"
     t: float
     link: str = _choice("ok", ("ok", "lost", "none"))
     armed: bool = False
@@ -235,6 +235,8 @@ class StatusMsg(Payload):
     phase: str = ""  # the service's phase: ground, armed, takeoff, hover, mission, landing (1.1)
     battery: float = NAN  # remaining charge 0..1 as the vehicle reports it (SYS_STATUS), NaN unknown, 1.1
     voltage: float = NAN  # V, battery voltage (SYS_STATUS), NaN unknown, 1.1
+    home: list[float] = _vec(3, NAN, doc="the vehicle's home: latitude, longitude deg, altitude m AMSL "
+                                          "(HOME_POSITION), NaN unknown; where its local NED frame starts (1.2)")
 
 
 @dataclass
@@ -400,16 +402,28 @@ def cmd_key(vehicle: str, name: str) -> str:
     return f"{PREFIX}/{validate_vehicle(vehicle)}/cmd/{name}"
 
 
+TLOG = "link/tlog"      # quad/<vehicle>/link/tlog: raw MAVLink link traffic in .tlog records (gcs.tlog), no JSON
+TLOG_ENCODING = "application/octet-stream;mavlink-tlog"
+
+
+def tlog_key(vehicle: str) -> str:
+    """``quad/<vehicle>/link/tlog``: the vehicle's raw MAVLink traffic, batches of .tlog bytes (gcs.tlog)."""
+    return f"{PREFIX}/{validate_vehicle(vehicle)}/{TLOG}"
+
+
 def parse_key(k: str) -> tuple[str, str, str]:
-    """Split a concrete key into (vehicle, kind, name), kind in {"telemetry", "display", "cmd"}."""
+    """Split a concrete key into (vehicle, kind, name), kind in {"telemetry", "display", "cmd", "link"}."""
     parts = str(k).split("/")
+    if len(parts) == 4 and parts[0] == PREFIX and f"{parts[2]}/{parts[3]}" == TLOG:
+        return parts[1], "link", parts[3]
     if len(parts) == 3 and parts[0] == PREFIX and parts[2] in TOPIC_SCHEMAS:
         return parts[1], "telemetry", parts[2]
     if len(parts) == 4 and parts[0] == PREFIX and parts[2] == "display" and parts[3] in TOPIC_SCHEMAS:
         return parts[1], "display", parts[3]
     if len(parts) == 4 and parts[0] == PREFIX and parts[2] == "cmd" and parts[3] in COMMAND_SCHEMAS:
         return parts[1], "cmd", parts[3]
-    raise SchemaError(f"key {k!r} is not in the quadstation key space (quad/<vehicle>/<topic>|display/..|cmd/..)")
+    raise SchemaError(f"key {k!r} is not in the quadstation key space "
+                      "(quad/<vehicle>/<topic>|display/..|cmd/..|link/tlog)")
 
 
 def schema_for(key_or_name: str) -> type[Payload]:
@@ -420,6 +434,8 @@ def schema_for(key_or_name: str) -> type[Payload]:
         return COMMAND_SCHEMAS[key_or_name]
     if "/" in key_or_name:
         _, kind, name = parse_key(key_or_name)
+        if kind == "link":
+            raise SchemaError(f"{key_or_name!r} carries raw MAVLink .tlog bytes (gcs.tlog), not a JSON payload")
         return COMMAND_SCHEMAS[name] if kind == "cmd" else TOPIC_SCHEMAS[name]
     raise SchemaError(f"unknown schema {key_or_name!r}; schemas are {', '.join(SCHEMAS)}")
 

@@ -1,0 +1,70 @@
+"""Real-time scheduling for the threads that keep a fixed rate: the offboard loop and the simulated vehicle.
+
+Why: under Linux's default scheduler (CFS, with autogroup scheduling on most desktops and here) a busy neighbour
+in another session, such as a software-rendered browser, takes half the CPU whatever its nice value, and the
+control loop then loses whole periods (15 ms gaps were measured beside headless Chromium on 2 cores, and HPC read
+them as perturbations). A SCHED_FIFO thread runs as soon as it wakes, ahead of every ordinary thread.
+
+request_realtime(priority) puts the *calling thread* under SCHED_FIFO at that priority (Linux applies
+sched_setscheduler with pid 0 to the calling thread only). It needs CAP_SYS_NICE or an RLIMIT_RTPRIO of at least
+the priority (e.g. `@realtime - rtprio 50` in /etc/security/limits.conf); without, the thread keeps its normal
+priority and the reason is returned, never raised: a loop that cannot get real time still flies.
+
+Safety: both threads sleep between periods, and their only busy wait is bounded (offboard.loop.DEFAULT_SPIN);
+the kernel's RT throttling (sched_rt_runtime_us, 95 % by default) keeps a runaway thread from locking a core.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+MIN_PRIORITY, MAX_PRIORITY = 1, 99
+# below the kernel's own threaded interrupt handlers (50 on PREEMPT_RT), the vehicle above the loop that serves it
+SIM_PRIORITY = 30
+LOOP_PRIORITY = 20
+
+
+@dataclass(frozen=True)
+class RealtimeResult:
+    requested: int | None          # the priority asked for (None: not asked)
+    granted: bool
+    detail: str                    # what happened, for the event log
+
+    def __str__(self) -> str:
+        return self.detail
+
+
+def check_priority(priority: int | None) -> int | None:
+    """A priority as a setting: None (off) or an int in 1..99; anything else is a clear error."""
+    if priority is None:
+        return None
+    if isinstance(priority, bool) or not isinstance(priority, int):
+        raise ValueError(f"real-time priority must be a whole number 1..99 or off (got {priority!r})")
+    if not MIN_PRIORITY <= priority <= MAX_PRIORITY:
+        raise ValueError(f"real-time priority must lie in {MIN_PRIORITY}..{MAX_PRIORITY} (got {priority})")
+    return priority
+
+
+def request_realtime(priority: int | None) -> RealtimeResult:
+    """SCHED_FIFO at `priority` for the calling thread; see the module docstring. None: nothing is changed."""
+    priority = check_priority(priority)
+    if priority is None:
+        return RealtimeResult(None, False, "normal scheduling (real time not asked for)")
+    if not hasattr(os, "sched_setscheduler"):
+        return RealtimeResult(priority, False, "normal scheduling: this platform has no SCHED_FIFO")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        return RealtimeResult(priority, False, f"normal scheduling: SCHED_FIFO {priority} not permitted (needs "
+                                               "CAP_SYS_NICE or an rtprio limit, see docs/offboard-loop.md)")
+    except OSError as exc:
+        return RealtimeResult(priority, False, f"normal scheduling: SCHED_FIFO {priority} refused ({exc})")
+    return RealtimeResult(priority, True, f"real-time scheduling: SCHED_FIFO priority {priority}")
+
+
+def current_policy() -> tuple[str, int]:
+    """The calling thread's scheduling policy name and priority (for tests and reports)."""
+    policy = os.sched_getscheduler(0)
+    names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
+    return names.get(policy, str(policy)), os.sched_getparam(0).sched_priority
