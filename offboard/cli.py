@@ -67,9 +67,9 @@ def _trial(argv):
 
 
 def _up(argv):
-    from offboard.service_cli import up_main
+    from offboard.up import main
 
-    return up_main(argv)
+    return main(argv)
 
 
 def _web(argv):

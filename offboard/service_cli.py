@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
+
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 AXES = ("phi", "theta", "psi", "x", "y", "z")
 
@@ -56,7 +58,27 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT", help="join a zenoh router, e.g. tcp/host:7447")
     ap.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
                     help="zenoh endpoint to listen on (default tcp/127.0.0.1:<any port>)")
+    ap.add_argument("--realtime-priority", type=_priority, default=LOOP_PRIORITY, metavar="N|off",
+                    help=f"run the control loop's thread under SCHED_FIFO at priority N (1..99, default "
+                         f"{LOOP_PRIORITY}; the built-in sim's vehicle thread gets N+10). Needs CAP_SYS_NICE or "
+                         "an rtprio limit; if refused it runs at normal priority and says so. off: never ask")
     ap.add_argument("--quiet", action="store_true", help="print only errors and the result")
+
+
+def _priority(text: str) -> int | None:
+    if text.strip().lower() in ("off", "none", "no"):
+        return None
+    try:
+        return check_priority(int(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{exc} (or off)") from None
+
+
+def _sim_priority(loop_priority: int | None) -> list[str]:
+    """The sim's --realtime-priority: above the loop that serves it (the vehicle stands for hardware)."""
+    if loop_priority is None:
+        return []
+    return ["--realtime-priority", str(min(MAX_PRIORITY, loop_priority + SIM_PRIORITY - LOOP_PRIORITY))]
 
 
 def _failure(prog: str, exc: Exception) -> int:
@@ -106,6 +128,16 @@ def _rms_row(rms) -> str:
     return "  ".join(f"{v:9.5f}" for v in r[3:6]) + "   " + "  ".join(f"{v:8.5f}" for v in r[0:3])
 
 
+def result_line(svc, mission: str, controller: str, result) -> str:
+    """The line `up` (and `offboard --stay`) prints when the first mission is done and the vehicle hovers on."""
+    ls = svc.loop.stats()
+    return (f"{mission} with {controller}: {'completed' if result.completed else result.reason}; RMS x "
+            f"{result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; loop {ls['achieved_hz']:.1f} Hz, "
+            f"jitter p99 {ls['jitter_ms']['p99']:.3f} ms, {ls['missed_deadlines']} missed, {svc.waits} periods "
+            f"waited for their measurement, {svc.repeats} went without, {svc.input_corrections} applied-input "
+            "corrections; hovering, Ctrl-C lands and stops")
+
+
 def _land_and_wait(svc, say) -> None:
     """On a stop: land the vehicle if it is armed (or hand it back in hold), wait until it is disarmed."""
     if svc.link is None or not svc.armed:
@@ -141,9 +173,17 @@ def offboard_main(argv) -> int:
     ap.add_argument("--lockstep", action="store_true", help="the vehicle is `quadstation sim --lockstep`")
     ap.add_argument("--no-telemetry", action="store_true", help="do not open zenoh (no telemetry, no commands)")
     ap.add_argument("--json", default=None, metavar="PATH", help="write the result (RMS per axis) as JSON")
+    ap.add_argument("--stay", action="store_true",
+                    help="after --mission, do not land: hover and serve zenoh commands until stopped, then land "
+                         "(what `quadstation up` does; each vehicle of `up --vehicles N` runs this way)")
     _common(ap)
     args = ap.parse_args(argv)
     from offboard.service import ConfigError, OffboardService, ServiceConfig, ServiceError
+
+    if args.stay and args.mission is None:
+        print("quadstation offboard: --stay needs --mission (without one the service serves commands anyway)",
+              file=sys.stderr)
+        return EXIT_CONFIG
 
     say = _say(args.quiet)
     try:
@@ -151,7 +191,8 @@ def offboard_main(argv) -> int:
         cfg = ServiceConfig(connect=args.connect, controller=args.controller, vehicle=args.vehicle, rate=args.rate,
                             level=args.level, name=args.name, sysid=args.sysid, lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
-                            zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout)
+                            zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
+                            realtime_priority=args.realtime_priority)
         svc = OffboardService(cfg, on_event=_printer(args.quiet))
     except ConfigError as exc:
         print(f"quadstation offboard: {exc}", file=sys.stderr)
@@ -169,7 +210,14 @@ def offboard_main(argv) -> int:
                 if svc.loop is not None and svc.loop.error is not None:
                     raise ServiceError(f"the loop failed: {svc.loop.error!r}")
         from offboard.flight import fly_mission
-        result = fly_mission(svc, args.mission, duration=args.duration, ready_timeout=args.ready_timeout, say=say)
+        result = fly_mission(svc, args.mission, duration=args.duration, ready_timeout=args.ready_timeout, say=say,
+                             land=not args.stay)
+        if args.stay:
+            print(result_line(svc, args.mission, args.controller, result), flush=True)
+            while True:                                   # hovering, serving commands, until stopped
+                time.sleep(0.5)
+                if svc.loop is not None and svc.loop.error is not None:
+                    raise ServiceError(f"the loop failed: {svc.loop.error!r}")
         print(f"{'completed' if result.completed else 'FAILED: ' + result.reason}; mission RMS over "
               f"{result.mission_s:.1f} s: x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m, "
               f"phi {result.rms[0]:.4f} theta {result.rms[1]:.4f} psi {result.rms[2]:.4f} rad", flush=True)
@@ -239,7 +287,8 @@ def trial_main(argv) -> int:
             res = run_trial(name, args.mission, duration=args.duration, lockstep=args.lockstep,
                             perturbations=perturbations, seed=args.seed, vehicle=args.vehicle, rate=args.rate,
                             level=args.level, telemetry=args.telemetry, zenoh_connect=args.zenoh_connect,
-                            offline=args.lockstep and not args.no_offline, name=args.name, say=say)
+                            offline=args.lockstep and not args.no_offline, name=args.name,
+                            realtime_priority=None if args.lockstep else args.realtime_priority, say=say)
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)
@@ -282,7 +331,7 @@ def agreement(trial_rms, offline_rms) -> bool:
 
 def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, perturbations=(), seed=0,
               vehicle="rolling-spider", rate=200.0, level="auto", telemetry=False, zenoh_connect=None,
-              offline=False, measurement_sync=True, name="v1", say=print) -> dict:
+              offline=False, measurement_sync=True, name="v1", realtime_priority=None, say=print) -> dict:
     """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict."""
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
@@ -298,6 +347,7 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
     sim_args += [a for k, v in params.items() for a in ("--param", f"{k}={v:g}")]
     if lockstep:
         sim_args.append("--lockstep")
+    sim_args += _sim_priority(realtime_priority)
     wall0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="quadstation-trial-") as tmp:
         sim = SimProcess(sim_args, Path(tmp), limit_s=3600.0, tag=controller)
@@ -305,7 +355,8 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
         try:
             cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, vehicle=vehicle, rate=rate,
                                 level=level, lockstep=lockstep, telemetry=telemetry, zenoh_connect=zenoh_connect,
-                                keep_log=True, measurement_sync=measurement_sync, name=name)
+                                keep_log=True, measurement_sync=measurement_sync, name=name,
+                                realtime_priority=realtime_priority)
             svc = OffboardService(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
             try:
                 svc.start()
@@ -362,125 +413,3 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
     return {"rms": dict(zip(AXES, map(float, rms), strict=True)), "wall_s": time.perf_counter() - wall0,
             "diverged": lg.diverged, "agrees": agreement(trial_rms, rms),
             "tolerance_text": f"{AGREE_ABS:g} + {AGREE_REL:g} x offline"}
-
-
-# --- quadstation up ------------------------------------------------------------------------------------------------
-def up_main(argv) -> int:
-    ap = argparse.ArgumentParser(
-        prog="quadstation up",
-        description="The main job on embedded defaults: the built-in simulated vehicle, the offboard service and "
-                    "the web view, on this machine. Flies --mission once (default circle) and then hovers, "
-                    "taking zenoh commands, until Ctrl-C, which lands the vehicle and stops everything.")
-    ap.add_argument("--mission", default="circle", metavar="NAME|FILE|none",
-                    help="mission flown once at start (default circle; none: wait for commands)")
-    ap.add_argument("--duration", type=float, default=None, metavar="S",
-                    help="stop everything S s after the start (a first mission still flying is flown to its end)")
-    ap.add_argument("--web-port", type=int, default=8080, metavar="PORT", help="web view port (default 8080)")
-    ap.add_argument("--no-web", action="store_true", help="do not start the web view")
-    ap.add_argument("--api-port", type=int, default=14540, metavar="PORT",
-                    help="UDP port the simulated vehicle sends to and the service listens on (default 14540)")
-    _common(ap)
-    ap.set_defaults(zenoh_listen=None)
-    args = ap.parse_args(argv)
-    from gcs.telemetry.session import DEFAULT_ENDPOINT
-    from offboard.service import ConfigError, OffboardService, ServiceConfig, ServiceError
-    from sim_bridge.process import SimProcess
-
-    say = _say(args.quiet)
-    try:
-        _preflight(args)
-    except ConfigError as exc:
-        print(f"quadstation up: {exc}", file=sys.stderr)
-        return EXIT_CONFIG
-    signal.signal(signal.SIGTERM, _on_sigterm)
-    signal.signal(signal.SIGINT, _on_sigint)
-    listen = args.zenoh_listen or DEFAULT_ENDPOINT
-    rc = EXIT_OK
-    end = math.inf if args.duration is None else time.monotonic() + args.duration
-    with tempfile.TemporaryDirectory(prefix="quadstation-up-") as tmp:
-        sim = SimProcess(["--api-port", str(args.api_port), "--api-local-port", "0", "--gcs-local-port", "0",
-                          "--vehicle", args.vehicle, "--quiet"], Path(tmp), limit_s=10 * 86400.0, tag="up")
-        svc = None
-        try:
-            cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{args.api_port}", controller=args.controller,
-                                vehicle=args.vehicle, rate=args.rate, level=args.level, name=args.name,
-                                zenoh_connect=args.zenoh_connect, zenoh_listen=listen)
-            svc = OffboardService(cfg, on_event=_printer(args.quiet))
-            try:
-                svc.start()
-            except ServiceError as exc:
-                raise ServiceError(f"{exc}\n{sim.log()}") from None
-            print(f"simulated vehicle: MAVLink on udp 127.0.0.1:14550 (QGroundControl) and :{args.api_port} "
-                  "(offboard service)", flush=True)
-            print(f"telemetry: zenoh {listen}, keys quad/{args.name}/** "
-                  f"(watch with: quadstation monitor --zenoh-connect {listen})", flush=True)
-            web = "off (--no-web)" if args.no_web else _start_web(args, listen, Path(tmp))
-            print(f"web view: {web}", flush=True)
-            if args.mission and args.mission != "none":
-                from offboard.flight import fly_mission
-                result = fly_mission(svc, args.mission, land=False, say=say)
-                ls = svc.loop.stats()
-                print(f"{args.mission} with {args.controller}: {'completed' if result.completed else result.reason};"
-                      f" RMS x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; loop "
-                      f"{ls['achieved_hz']:.1f} Hz, jitter p99 {ls['jitter_ms']['p99']:.3f} ms, "
-                      f"{ls['missed_deadlines']} missed, {svc.waits} periods waited for their measurement, "
-                      f"{svc.repeats} went without, "
-                      f"{svc.input_corrections} applied-input corrections; hovering, Ctrl-C lands and stops",
-                      flush=True)
-            while time.monotonic() < end:
-                time.sleep(0.2)
-                if not sim.alive():
-                    raise ServiceError(f"the simulated vehicle stopped\n{sim.log()}")
-        except (ConfigError, ServiceError) as exc:
-            rc = _failure("up", exc)
-        except (KeyboardInterrupt, Stopped) as stop:
-            rc = 130 if isinstance(stop, KeyboardInterrupt) else 143
-            _ignore_stop_signals()
-        finally:
-            if svc is not None:
-                try:
-                    _land_and_wait(svc, say)
-                finally:
-                    svc.close()
-            for web in _WEB:
-                web.stop()
-            sim.stop()
-            say("stopped: simulated vehicle, offboard service" + (", web view" if _WEB else ""))
-    return 0 if rc in (130, 143) else rc
-
-
-_WEB: list = []
-
-
-def _start_web(args, endpoint: str, workdir: Path) -> str:
-    """The web view in a process of its own (`quadstation web`): in this one its page updates and zenoh decoding
-    share the GIL with the control loop, and hpc-erlsm at the torque level then flew metres off (measured)."""
-    import subprocess
-
-    from sim_bridge.process import quadstation_command
-
-    log_path = workdir / "web.log"
-    out = log_path.open("w")
-    proc = subprocess.Popen([*quadstation_command(), "web", "--port", str(args.web_port), "--zenoh-connect", endpoint],
-                            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
-    _WEB.append(_WebProcess(proc, out))
-    end = time.monotonic() + 30.0
-    while time.monotonic() < end:
-        text = log_path.read_text()
-        if "web view: http" in text:
-            return text.split("web view: ", 1)[1].split()[0]
-        if proc.poll() is not None:
-            return f"failed to start ({text.strip()[-300:]})"
-        time.sleep(0.1)
-    return "did not start within 30 s"
-
-
-class _WebProcess:
-    def __init__(self, proc, out):
-        self.proc, self.out = proc, out
-
-    def stop(self) -> None:
-        from sim_bridge.process import terminate
-
-        terminate(self.proc)
-        self.out.close()

@@ -26,7 +26,7 @@ import viser.uplot as uplot
 
 from gcs.telemetry.bus import CommandClient, CommandError, TelemetrySubscriber
 from gcs.telemetry.session import DEFAULT_ENDPOINT, open_session
-from web.frames import attitude_to_viser_wxyz, ned_to_viser
+from web.frames import attitude_to_viser_wxyz, home_offset_ned, ned_to_viser
 from web.model import Fleet, VehicleView
 
 log = logging.getLogger("quadstation.web")
@@ -91,6 +91,7 @@ class GroundStation:
         self.updates = {"scene": 0, "plots": 0, "plan": 0}
         self.commands: deque = deque(maxlen=200)    # (name, request, ok, message), newest last
         self._nodes: dict[str, dict] = {}
+        self._origin_home: np.ndarray | None = None   # the scene origin: the first vehicle home heard
         self._stop = threading.Event()
         self._build_scene()
         self._build_gui()
@@ -115,22 +116,27 @@ class GroundStation:
         if nodes is not None:
             return nodes
         sc, c = self.server.scene, v.color
-        root = sc.add_frame(f"/vehicles/{v.name}", show_axes=False)
+        # everything of a vehicle hangs off a frame at its home, so a fleet whose vehicles each fly in their own
+        # local NED frame (status.home) is drawn where they are relative to each other (_place_home)
+        base = f"/fleet/{v.name}"
+        home = sc.add_frame(base, show_axes=False)
+        root = sc.add_frame(f"{base}/body", show_axes=False)
         d = ARM / math.sqrt(2.0)
         for i, (x, y) in enumerate(((d, d), (-d, -d), (d, -d), (-d, d))):          # x configuration
-            sc.add_cylinder(f"/vehicles/{v.name}/rotor{i}", radius=0.045, height=0.008, color=c,
+            sc.add_cylinder(f"{base}/body/rotor{i}", radius=0.045, height=0.008, color=c,
                             position=(x, y, 0.01), opacity=0.8)
-        sc.add_box(f"/vehicles/{v.name}/arm_a", color=(60, 60, 60), dimensions=(2 * ARM, 0.012, 0.01),
+        sc.add_box(f"{base}/body/arm_a", color=(60, 60, 60), dimensions=(2 * ARM, 0.012, 0.01),
                    wxyz=(math.cos(math.pi / 8), 0, 0, math.sin(math.pi / 8)))
-        sc.add_box(f"/vehicles/{v.name}/arm_b", color=(60, 60, 60), dimensions=(2 * ARM, 0.012, 0.01),
+        sc.add_box(f"{base}/body/arm_b", color=(60, 60, 60), dimensions=(2 * ARM, 0.012, 0.01),
                    wxyz=(math.cos(-math.pi / 8), 0, 0, math.sin(-math.pi / 8)))
-        sc.add_box(f"/vehicles/{v.name}/front", color=(230, 50, 50), dimensions=(0.05, 0.02, 0.02),
+        sc.add_box(f"{base}/body/front", color=(230, 50, 50), dimensions=(0.05, 0.02, 0.02),
                    position=(0.06, 0.0, 0.015))                                     # the front (body +x)
-        sc.add_label(f"/vehicles/{v.name}/label", v.name, position=(0.0, 0.0, 0.12))
-        trail = sc.add_point_cloud(f"/trails/{v.name}", points=np.zeros((1, 3)), colors=c, point_size=0.012)
-        desired = sc.add_point_cloud(f"/desired/{v.name}", points=np.zeros((1, 3)), colors=(120, 120, 120),
+        sc.add_label(f"{base}/body/label", v.name, position=(0.0, 0.0, 0.12))
+        trail = sc.add_point_cloud(f"{base}/trail", points=np.zeros((1, 3)), colors=c, point_size=0.012)
+        desired = sc.add_point_cloud(f"{base}/desired", points=np.zeros((1, 3)), colors=(120, 120, 120),
                                      point_size=0.008)
-        nodes = self._nodes[v.name] = {"root": root, "trail": trail, "desired": desired, "plan_key": None}
+        nodes = self._nodes[v.name] = {"home": home, "root": root, "trail": trail, "desired": desired,
+                                       "plan_key": None, "home_at": None}
         return nodes
 
     def _draw_plan(self, v: VehicleView, nodes: dict, plan) -> None:
@@ -142,7 +148,7 @@ class GroundStation:
         if key == nodes["plan_key"]:
             return
         nodes["plan_key"] = key
-        sc, base = self.server.scene, f"/plans/{v.name}"
+        sc, base = self.server.scene, f"/fleet/{v.name}/plan"
         for old in nodes.pop("plan_handles", []):
             old.remove()
         handles = []
@@ -165,6 +171,20 @@ class GroundStation:
         nodes["plan_handles"] = handles
         self.updates["plan"] += 1
 
+    def _place_home(self, nodes: dict, v: VehicleView) -> None:
+        """Put the vehicle's frame at its home relative to the first home heard (the scene's origin): the
+        vehicles of `quadstation up --vehicles N` start 2 m apart, each at the origin of its own NED frame."""
+        st = v.status
+        home = np.asarray(getattr(st, "home", None) or [math.nan] * 3, float)
+        if not np.all(np.isfinite(home)):
+            return
+        if self._origin_home is None:
+            self._origin_home = home
+        at = tuple(ned_to_viser(home_offset_ned(home, self._origin_home)))
+        if at != nodes["home_at"]:
+            nodes["home"].position = at
+            nodes["home_at"] = at
+
     def _update_scene(self) -> None:
         for name in self.fleet.names():
             v = self.fleet.get(name)
@@ -176,6 +196,7 @@ class GroundStation:
             if st is None:
                 continue
             n = self._vehicle_nodes(v)
+            self._place_home(n, v)
             if plan is not None:
                 self._draw_plan(v, n, plan)
             X = np.asarray(st.X, float)

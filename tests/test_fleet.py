@@ -1,0 +1,96 @@
+"""A fleet: `quadstation up --vehicles 3` flies three simulated vehicles, each with its own offboard loop and
+controller, on one zenoh endpoint, one recording and one web view (its GroundStation, in this process, hears
+them all and draws each at its own home, 2 m apart)."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import time
+from collections import Counter
+
+import numpy as np
+
+from gcs.telemetry.recorder import read_messages
+from gcs.telemetry.schemas import decode
+from gcs.tlog import read_tlog
+from sim_bridge.process import free_udp_port, quadstation_command, terminate
+from web.server import GroundStation
+
+
+def test_up_flies_three_vehicles_on_one_recording_and_one_web_view(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    mcap = tmp_path / "fleet.mcap"
+    out_path = tmp_path / "up.out"
+    out = out_path.open("w")
+    proc = subprocess.Popen([*quadstation_command(), "up", "--vehicles", "3", "--mission", "hover", "--no-web",
+                             "--api-port", str(free_udp_port()), "--zenoh-listen", endpoint, "--record", str(mcap),
+                             "--duration", "1"], stdout=out, stderr=subprocess.STDOUT)
+    gs = None
+    seen_homes: dict = {}
+    try:
+        end = time.monotonic() + 60
+        while time.monotonic() < end and "telemetry: zenoh" not in out_path.read_text():
+            assert proc.poll() is None, out_path.read_text()[-3000:]
+            time.sleep(0.2)
+        gs = GroundStation(zenoh_connect=endpoint, port=free_udp_port())
+        end = time.monotonic() + 30
+        while time.monotonic() < end and len(seen_homes) < 3:
+            time.sleep(0.2)
+            for name in gs.fleet.names():
+                n = gs._nodes.get(name)
+                if n is not None and n["home_at"] is not None:
+                    seen_homes[name] = n["home_at"]
+        names = gs.fleet.names()
+        rc = proc.wait(180)
+    finally:
+        if gs is not None:
+            gs.stop()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                terminate(proc)
+        out.close()
+    log = out_path.read_text()
+    print(log)
+    assert rc == 0, log[-4000:]
+    # each vehicle flew the hover with its own loop and controller, and landed
+    results = re.findall(r"^(v\d): hover with hpc-erlsm: completed; RMS x ([\d.]+) y ([\d.]+) z ([\d.]+) m; loop "
+                         r"([\d.]+) Hz", log, re.M)
+    assert sorted(r[0] for r in results) == ["v1", "v2", "v3"], log[-4000:]
+    for name, *rms, hz in results:
+        assert max(map(float, rms)) < 0.02, (name, rms)
+        assert float(hz) > 190.0, (name, hz)
+    # one web view: it heard the three and drew each at its home, 2 m apart east (viser y = -east)
+    assert sorted(names) == ["v1", "v2", "v3"]
+    ys = sorted(round(-seen_homes[n][1], 2) for n in names)
+    assert np.allclose(np.diff(ys), 2.0, atol=0.01), seen_homes
+    # one recording with all three, and each vehicle's own MAVLink traffic
+    per_vehicle: Counter = Counter()
+    systems: dict = {}
+    for key, _schema, _log, _pub, data in read_messages(mcap):
+        parts = key.split("/")
+        if parts[2] == "state":
+            per_vehicle[parts[1]] += 1
+        if parts[2] == "status":
+            systems[parts[1]] = decode(key, data).home
+    assert set(per_vehicle) == {"v1", "v2", "v3"} and min(per_vehicle.values()) > 200 * 10
+    assert len({tuple(np.round(h, 7)) for h in systems.values()}) == 3        # three homes
+    for i, name in enumerate(("v1", "v2", "v3")):
+        tlog = read_tlog(tmp_path / f"fleet-{name}.tlog")
+        vehicle = {m.get_srcSystem() for _, m in tlog if m.get_srcSystem() != 245}
+        assert vehicle == {i + 1}, (name, vehicle)          # each link carried its own vehicle only
+        assert sum(m.get_type() == "SET_ACTUATOR_CONTROL_TARGET" for _, m in tlog) > 200 * 10
+    assert "stopped: simulated vehicles (3), offboard services (3), recorder" in log
+
+
+def test_up_refuses_a_bad_fleet_size():
+    for bad in ("0", "17", "two"):
+        out = subprocess.run([*quadstation_command(), "up", "--vehicles", bad], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 2, out
+        assert "--vehicles" in out.stderr
+
