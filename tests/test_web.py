@@ -29,6 +29,7 @@ from browser import (
 from gcs.telemetry.bus import TelemetryPublisher, TelemetrySubscriber
 from gcs.telemetry.schemas import PlanMsg, StateMsg
 from gcs.telemetry.session import open_session
+from offboard.model.vehicle import load_vehicle
 from sim_bridge.process import free_udp_port, quadstation_command, terminate
 from web.frames import attitude_to_viser_wxyz, ned_to_viser
 from web.server import GroundStation
@@ -105,6 +106,12 @@ def test_the_plan_topic_draws_path_waypoints_and_geofence():
         pub_session.close()
 
 
+def sine_expected(frac: float = 0.05) -> np.ndarray:
+    """The page's default sine (5 % of u_i,max on every input) as angular accelerations, rad/s^2: u2..u4 / I."""
+    v = load_vehicle("rolling-spider")
+    return frac * np.asarray(v.input_limits()[1:4]) / np.array([v.ix, v.iy, v.iz])
+
+
 def test_operator_flies_the_circle_from_the_browser(tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
     api, endpoint, web_port = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}", free_udp_port()
@@ -123,7 +130,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
         else:
             seen[topic] = p
         if topic == "compensator":
-            seen["gamma"].append(float(np.max(np.abs(np.asarray(p.total, float)[0:3]))))
+            seen["gamma"].append((time.monotonic(), float(p.t), np.asarray(p.total, float)[0:3]))
 
     def position_error() -> float:
         return float(np.linalg.norm(np.asarray(seen["errors"].E, float)[3:6]))
@@ -131,9 +138,18 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     def median(samples: list) -> float:
         return float(np.median(samples)) if samples else 0.0
 
+    def sine_amplitude(samples: list) -> np.ndarray:
+        """The 1 Hz component of the estimate (roll, pitch, yaw) over the samples' vehicle times: what the
+        compensator made of the 1 Hz sine (a lock-in at the sine's frequency; 0 if it saw none)."""
+        t = np.array([s[1] for s in samples])
+        g = np.array([s[2] for s in samples])
+        if len(t) < 30:
+            return np.zeros(3)
+        return 2.0 * np.abs(np.mean(g * np.exp(-2j * np.pi * t)[:, None], axis=0))
+
     def errors_over(seconds: float) -> list:
-        """The position error every 0.1 s for `seconds`: judged by its median, so that one excursion (docs/web.md,
-        "Known limits") does not decide it, and by its largest, so that the vehicle is not lost."""
+        """The position error every 0.1 s for `seconds`: judged by its median (tracking) and by its largest (the
+        vehicle is never lost)."""
         samples = []
         for _ in range(max(1, int(seconds / 0.1))):
             time.sleep(0.1)
@@ -175,12 +191,12 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
             plots = uplot_canvases(page)
             before = [canvas_data_url(plots.nth(i)) for i in range(min(plots.count(), 3))]
             # the thesis sine on, from the page (5 % of u_i,max at 1 Hz on every input): HPC estimates it
-            n0 = len(seen["gamma"])
-            gamma_calm = median(seen["gamma"][max(0, n0 - 60):n0])
+            amp_calm = sine_amplitude(seen["gamma"][-90:])        # the last 3 s of the display copy (30 Hz)
             click_button(page, "Apply perturbation")
             wait_until(lambda: any("perturbation sine set" in m for m in seen["events"]), 10, "sine on")
+            n_on = len(seen["gamma"])
             errs_sine = errors_over(4.0)                 # four periods of the sine
-            gamma_sine = median(seen["gamma"][n0:])
+            amp_sine = sine_amplitude(seen["gamma"][n_on + 15:n_on + 105])   # 3 s from 0.5 s after it was set
             # one of HPC's three loops on the compensator plots instead of the total (3.13)-(3.15)
             select_dropdown(page, "Estimate", "smpc")
             # switch to another compensated stack in flight, the sine still on
@@ -208,25 +224,25 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
     assert rc == 0, log[-3000:]
     assert status.armed and status.mode == "OFFBOARD" and not status.failsafe, status
     worst = max(errs_circling + errs_sine + errs_switched)
+    expected = sine_expected()
     print(f"\ncircle with hpc-erlsm: error median {err_circling * 1e3:.1f} mm; sine on: error median "
-          f"{median(errs_sine) * 1e3:.1f} mm, max {max(errs_sine) * 1e3:.1f} mm, |Gamma_hat| attitude median "
-          f"{gamma_calm:.2f} -> {gamma_sine:.2f} rad/s^2; tluc-erlsm: error median {err_switched * 1e3:.1f} mm; "
+          f"{median(errs_sine) * 1e3:.1f} mm, max {max(errs_sine) * 1e3:.1f} mm; the estimate's 1 Hz component "
+          f"(roll, pitch) {amp_calm[0]:.1f}, {amp_calm[1]:.1f} -> {amp_sine[0]:.1f}, {amp_sine[1]:.1f} rad/s^2 "
+          f"(the sine: {expected[0]:.1f}, {expected[1]:.1f}); tluc-erlsm: error median {err_switched * 1e3:.1f} mm; "
           f"largest error {worst * 1e3:.0f} mm")
-    # on the circle, and tracking it to centimetres at least a quarter of the time over the 8 s of circling and
-    # sine: beside a software-rendered browser on these 2 cores hpc-erlsm made excursions of 0.3-0.7 m lasting
-    # seconds in 2 of 4 fresh-clone CI runs (docs/web.md, "Known limits"; the open part of issue 5)
+    # on the circle, and tracking it: the median error over the 8 s of circling and sine within 1 cm (measured
+    # 0.6-3.8 mm with the loop, its link reader and the vehicle under SCHED_FIFO, docs/web.md)
     assert r_circling > 0.1, r_circling
-    assert np.percentile(errs_circling + errs_sine, 25) < 0.03, (errs_circling, errs_sine)
-    # the compensator takes the sine out: it sees it (its estimate's median grew 4.1-4.7 -> 14.5-20.3 rad/s^2 in
-    # three runs) and the error
-    # stays at millimetres (erlsm alone flies the same sine 0.3-1 m off, docs/offboard-service.md). Medians: with a
-    # software-rendered browser on the same 2 cores, HPC makes excursions of 0.1-0.2 m (once 0.36 m over a whole
-    # second, in CI) lasting about a second a few times a minute (docs/web.md, "Known limits"); the bound on the
-    # largest says it is not lost, and no failsafe tripped (above).
-    assert gamma_sine > 1.5 * gamma_calm, (gamma_calm, gamma_sine)        # measured 2.2-4.8x in eight runs
-    # after the in-flight switch only "not lost" is asserted: in one fresh-clone CI run tluc-erlsm flew 0.66 m off
-    # (median over 2 s) beside the browser, where other runs gave 0.6-21 mm (docs/web.md, "Known limits")
-    assert worst < 1.5, (errs_circling, errs_sine, errs_switched)
+    assert median(errs_circling) < 0.01 and median(errs_sine) < 0.01, (errs_circling, errs_sine)
+    # the compensator takes the sine out: its estimate's 1 Hz component in roll and pitch is the sine itself
+    # (5 % of u_i,max over the axis inertia), within a quarter, and was not there before
+    assert np.all(np.abs(amp_sine[0:2] - expected[0:2]) < 0.25 * expected[0:2]), (amp_sine, expected)
+    assert np.all(amp_calm[0:2] < 0.2 * expected[0:2]), (amp_calm, expected)
+    # and it is never lost: the largest error over the 10 s measured, the sine's switch-on and the in-flight
+    # switch included, stays under 0.3 m (measured 32-56 mm in six runs with the loop, its link reader and the
+    # vehicle under SCHED_FIFO; 0.3-0.7 m excursions lasting seconds before, docs/web.md)
+    assert worst < 0.3, (errs_circling, errs_sine, errs_switched)
+    assert err_switched < 0.01, errs_switched                             # tluc-erlsm took over, in flight
     assert -st.X[5] == pytest.approx(1.0, abs=0.15)
     assert len(before) >= 3 and any(a != b for a, b in zip(before, after, strict=True))     # the plots redraw
     assert shot.stat().st_size > 20_000
