@@ -70,7 +70,8 @@ def display_due(last: dict[str, float], topic: str, now: float, period: float) -
 class TelemetryPublisher:
     """Publishes schema payloads of one vehicle at full rate and a decimated display copy."""
 
-    def __init__(self, session: zenoh.Session, vehicle: str, *, display_hz: float | None = DISPLAY_HZ):
+    def __init__(self, session: zenoh.Session, vehicle: str, *, display_hz: float | None = DISPLAY_HZ,
+                 express: bool = False):
         self.session = session
         self.vehicle = validate_vehicle(vehicle)
         self.display_period = 1.0 / display_hz if display_hz else None
@@ -81,7 +82,8 @@ class TelemetryPublisher:
         self.displayed: dict[str, int] = dict.fromkeys(TOPIC_SCHEMAS, 0)
         for topic, cls in TOPIC_SCHEMAS.items():
             enc = _JSON.with_schema(f"{cls.schema}/{cls.version}")
-            self._pubs[topic] = session.declare_publisher(key(self.vehicle, topic), encoding=enc)
+            # express: each sample leaves at once instead of waiting to be batched with the next (zenoh's option)
+            self._pubs[topic] = session.declare_publisher(key(self.vehicle, topic), encoding=enc, express=express)
             if self.display_period is not None:
                 self._display[topic] = session.declare_publisher(display_key(self.vehicle, topic), encoding=enc)
         self._tlog = session.declare_publisher(tlog_key(self.vehicle), encoding=zenoh.Encoding(TLOG_ENCODING))

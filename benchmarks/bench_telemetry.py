@@ -1,0 +1,318 @@
+"""The telemetry path's throughput, publish-to-receive latency and recording, with 1 and 10 vehicles at 200 Hz.
+
+    uv run python benchmarks/bench_telemetry.py [--seconds 10] [--vehicles 1,10] [--modes peer,router] [--json P]
+    uv run python benchmarks/bench_telemetry.py --quick            # 3 s per case
+    options: --express on|both (zenoh express publishers), --probe-key 'quad/*/state', --no-record
+
+Each case runs three processes that meet only over zenoh on loopback (and a fourth, `quadstation router`, in
+router mode):
+- the publisher (this process): N TelemetryPublishers, stepped together by a FixedRateLoop at 200 Hz; each
+  period every vehicle publishes what the offboard service publishes per period (state, reference, control,
+  compensator with HPC's three loops, errors: payloads built by offboard.telemetry_out.period_payloads from a
+  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). The N vehicles' samples
+  leave in one burst per period: the worst case for latency (N services of their own would spread them; one
+  Python process could not keep N x 200 Hz sub-periods, tried). Each payload's `t` is
+  the publisher's time.monotonic() at the put, so a receiver on the same machine reads the latency off it.
+- a probe (this script with --probe): subscribes to `quad/*/*` (every full-rate topic of every vehicle) and
+  keeps now - t of every sample (CLOCK_MONOTONIC is one clock for all processes of a machine).
+- the recorder: `quadstation record --key 'quad/**'`, as a user runs it; its MCAP is read back afterwards and
+  its samples counted per key against what the publisher put (TelemetryPublisher.published).
+peer mode: the publisher's session listens and the others join it. router mode: everybody joins the router.
+
+Then the recorder's sustained write rate on its own: McapRecorder.add() fed pre-encoded full-rate samples as
+fast as it takes them, timed until the last is written (--write-samples, default 200 000).
+
+Targets (issue 6): 10 vehicles at 200 Hz full-rate telemetry recorded with no sample lost; p99 latency <= 2 ms
+on loopback through a router.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import orjson
+import zenoh
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+RATE = 200.0
+LOOP_EVERY = 4                       # the loop topic every 4th period: 50 Hz, as the service
+
+
+# ---------------------------------------------------------------------------------------------- the probe
+def probe_main(endpoint: str, out: str, key_expr: str = "quad/*/*") -> int:
+    """Subscribe to key_expr and keep the latency of every sample until stdin closes; write JSON to `out`."""
+    from gcs.telemetry.session import open_session
+
+    session = open_session("peer", connect=endpoint)
+    lat: list[float] = []
+    counts: Counter = Counter()
+    bad = [0]
+
+    def on_sample(sample) -> None:
+        now = time.monotonic()
+        try:
+            t = orjson.loads(sample.payload.to_bytes())["t"]
+        except (orjson.JSONDecodeError, KeyError, TypeError):
+            bad[0] += 1
+            return
+        lat.append(now - t)
+        counts[str(sample.key_expr)] += 1
+
+    sub = session.declare_subscriber(key_expr, on_sample)
+    print("ready", flush=True)
+    sys.stdin.read()                 # the publisher closes our stdin when it is done
+    time.sleep(0.5)
+    sub.undeclare()
+    session.close()
+    a = np.asarray(lat) * 1e3
+    Path(out).write_text(json.dumps({
+        "received": int(a.size), "bad": bad[0], "counts": dict(counts),
+        "latency_ms": {"p50": float(np.percentile(a, 50)) if a.size else None,
+                       "p99": float(np.percentile(a, 99)) if a.size else None,
+                       "max": float(a.max()) if a.size else None}}))
+    return 0
+
+
+# ------------------------------------------------------------------------------------------ the publisher
+def _period_messages():
+    """One period's payloads as the service builds them, from a real hpc-erlsm step on the circle."""
+    from offboard.controllers.registry import make_controller
+    from offboard.model.vehicle import load_vehicle
+    from offboard.references.registry import make_reference
+    from offboard.telemetry_out import desired_vector, tracking_error
+    from offboard.types import State
+
+    v = load_vehicle("rolling-spider")
+    ctrl, ref = make_controller("hpc-erlsm", v), make_reference("circle")
+    r = ref.sample(1.0)
+    X = np.r_[0.01, -0.02, 0.0, r.pos + 0.001]
+    st = State(1.0, X, np.zeros(6))
+    ctrl.reset(st)
+    cmd = ctrl.step(st, r)
+    Xd = desired_vector(cmd, r)
+    E = tracking_error(X, Xd)
+    return st, r, cmd, Xd, E
+
+
+def publish_case(endpoint: str, listen: bool, vehicles: int, seconds: float, express: bool = False) -> dict:
+    from gcs.telemetry.bus import TelemetryPublisher
+    from gcs.telemetry.schemas import LoopMsg
+    from gcs.telemetry.session import open_session
+    from offboard.loop import FixedRateLoop
+    from offboard.telemetry_out import period_payloads
+
+    session = open_session("peer", listen=endpoint) if listen else open_session("peer", connect=endpoint)
+    pubs = [TelemetryPublisher(session, f"b{i + 1}", express=express) for i in range(vehicles)]
+    st, r, cmd, Xd, E = _period_messages()
+    rms = np.full(6, 1e-3)
+    limits: list[str] = []
+
+    def publish(pub, k: int) -> None:
+        t = time.monotonic()
+        for topic, payload in period_payloads(t, st, r, cmd, level="torque", limits=limits, compensator="hpc",
+                                              Xd=Xd, E=E, rms=rms, mission="circle", in_mission=True):
+            payload.t = time.monotonic()
+            pub.publish(topic, payload)
+        if k % LOOP_EVERY == 0:
+            pub.publish("loop", LoopMsg(t=time.monotonic(), period=1.0 / RATE, missed=0, iterations=k))
+
+    def step(tick) -> None:
+        for pub in pubs:                  # the N vehicles' samples leave in one burst per period (the worst case)
+            publish(pub, tick.k)
+        tick.mark("publish")
+
+    loop = FixedRateLoop(RATE, step, name="bench-publisher")
+    return {"session": session, "pubs": pubs, "loop": loop, "seconds": seconds}
+
+
+def _cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: bool = False,
+             probe_key: str = "quad/*/*", record: bool = True) -> dict:
+    from gcs.telemetry.recorder import read_messages
+    from sim_bridge.process import free_udp_port, quadstation_command, terminate
+
+    port = free_udp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    procs = []
+    try:
+        if mode == "router":
+            router = subprocess.Popen([*quadstation_command(), "router", "--listen", endpoint],
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+            procs.append(router)
+            time.sleep(1.5)
+        case = publish_case(endpoint, listen=(mode == "peer"), vehicles=vehicles, seconds=seconds, express=express)
+        probe_out = workdir / f"probe-{mode}-{vehicles}.json"
+        probe = subprocess.Popen([sys.executable, __file__, "--probe", endpoint, "--probe-out", str(probe_out),
+                                  "--probe-key", probe_key],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
+        procs.append(probe)
+        mcap = workdir / f"rec-{mode}-{vehicles}.mcap"
+        rec = None
+        if record:
+            rec = subprocess.Popen([*quadstation_command(), "record", "--zenoh-connect", endpoint, "--out",
+                                    str(mcap)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            procs.append(rec)
+            assert rec.stdout.readline().startswith("recording")
+        assert probe.stdout.readline().strip() == "ready"
+        pubs, loop = case["pubs"], case["loop"]
+        end = time.monotonic() + 15.0
+        while time.monotonic() < end and not all(p.matching("state") for p in pubs):
+            time.sleep(0.05)
+        time.sleep(1.5)                                  # both subscribers routed to every publisher
+        cpu0 = {p.pid: _cpu_seconds(p.pid) for p in procs}
+        self0 = time.process_time()
+        wall0 = time.monotonic()
+        stats = loop.run(duration=seconds)
+        wall = time.monotonic() - wall0
+        cpu = {p.pid: _cpu_seconds(p.pid) - cpu0[p.pid] for p in procs}
+        self_cpu = time.process_time() - self0
+        time.sleep(1.0)
+        probe.stdin.close()
+        probe.wait(60)
+        rec_out = ""
+        if rec is not None:
+            rec.send_signal(signal.SIGINT)
+            rec_out = rec.communicate(timeout=120)[0]
+        published = Counter()
+        for p in pubs:
+            for topic, n in p.published.items():
+                if n:
+                    published[f"quad/{p.vehicle}/{topic}"] += n
+        recorded = Counter(k for k, *_ in read_messages(mcap)) if rec is not None else Counter()
+        got = json.loads(probe_out.read_text())
+        for p in pubs:
+            p.close()
+        case["session"].close()
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                terminate(p)
+    n_pub = sum(published.values())
+    lost_rec = {k: published[k] - recorded.get(k, 0) for k in published if published[k] != recorded.get(k, 0)}
+    probed = [k for k in published if zenoh.KeyExpr(probe_key).intersects(zenoh.KeyExpr(k))]
+    lost_probe = {k: published[k] - got["counts"].get(k, 0) for k in probed
+                  if published[k] != got["counts"].get(k, 0)}
+    return {
+        "mode": mode, "vehicles": vehicles, "express": express, "seconds": round(wall, 3),
+        "published": n_pub, "published_per_s": n_pub / wall,
+        "publisher_loop": {"achieved_hz": stats["achieved_hz"], "missed_deadlines": stats["missed_deadlines"],
+                           "publish_ms_p50": stats["compute_ms"]["total"]["p50"],
+                           "publish_ms_p99": stats["compute_ms"]["total"]["p99"]},
+        "probe": {"key": probe_key, "received": got["received"], "lost": sum(lost_probe.values()),
+                  "latency_ms": got["latency_ms"]},
+        "recorder": None if rec is None else {
+            "recorded": sum(recorded.values()), "lost": sum(lost_rec.values()), "lost_by_key": lost_rec,
+            "mcap_mb": mcap.stat().st_size / 1e6, "summary": rec_out.strip().splitlines()[-1:]},
+        "cpu_per_wall_s": {"publisher": self_cpu / wall, "probe": cpu[probe.pid] / wall,
+                           **({"recorder": cpu[rec.pid] / wall} if rec is not None else {}),
+                           **({"router": cpu[procs[0].pid] / wall} if mode == "router" else {})},
+    }
+
+
+# ------------------------------------------------------------------------------- the recorder alone
+def write_rate(samples: int, workdir: Path) -> dict:
+    """McapRecorder fed pre-encoded full-rate samples as fast as add() takes them: its sustained write rate."""
+    from gcs.telemetry.recorder import McapRecorder, read_messages
+    from gcs.telemetry.schemas import encode
+    from gcs.telemetry.session import open_session
+    from offboard.telemetry_out import period_payloads
+
+    st, r, cmd, Xd, E = _period_messages()
+    msgs = period_payloads(1.0, st, r, cmd, level="torque", limits=[], compensator="hpc", Xd=Xd, E=E,
+                           rms=np.zeros(6), mission="circle", in_mission=True)
+    encoded = [(f"quad/w{i % 10 + 1}/{topic}", encode(p)) for i in range(10) for topic, p in msgs]
+    session = open_session("peer")
+    path = workdir / "write-rate.mcap"
+    rec = McapRecorder(session, path, key_expr="bench/nothing/**")   # nothing arrives over zenoh: only add()
+    try:
+        t0 = time.perf_counter()
+        cpu0 = time.process_time()
+        n = 0
+        while n < samples:
+            key, data = encoded[n % len(encoded)]
+            rec.add(key, data, time.time_ns())
+            n += 1
+        while rec.recorded < samples and time.perf_counter() - t0 < 600:
+            time.sleep(0.01)
+        wall = time.perf_counter() - t0
+        cpu = time.process_time() - cpu0
+        nbytes = rec.bytes
+    finally:
+        rec.close()
+        session.close()
+    back = sum(1 for _ in read_messages(path))
+    return {"samples": samples, "written": back, "dropped": rec.dropped, "wall_s": wall,
+            "samples_per_s": samples / wall, "json_mb_per_s": nbytes / wall / 1e6,
+            "file_mb": path.stat().st_size / 1e6, "cpu_per_wall_s": cpu / wall,
+            "vehicles_at_200hz_equivalent": samples / wall / (RATE * len(msgs) + 50.0)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--quick", action="store_true", help="3 s per case, 50 000 samples for the write rate")
+    ap.add_argument("--vehicles", default="1,10")
+    ap.add_argument("--modes", default="peer,router")
+    ap.add_argument("--write-samples", type=int, default=200_000)
+    ap.add_argument("--no-record", action="store_true", help="no recorder beside the probe (latency alone)")
+    ap.add_argument("--express", default="off", choices=("off", "on", "both"),
+                    help="zenoh express publishers (no batching): off (the service's default), on, or both side by "
+                         "side")
+    ap.add_argument("--json", default=None, metavar="PATH")
+    ap.add_argument("--probe", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--probe-out", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--probe-key", default="quad/*/*",
+                    help="what the latency probe subscribes to (default quad/*/*: every full-rate topic)")
+    args = ap.parse_args(argv)
+    if args.probe:
+        return probe_main(args.probe, args.probe_out, args.probe_key)
+    seconds = 3.0 if args.quick else args.seconds
+    write_samples = 50_000 if args.quick else args.write_samples
+    results = {"machine": {"cpus": os.cpu_count(), "loadavg_before": os.getloadavg()}, "cases": []}
+    with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as tmp:
+        expresses = {"off": (False,), "on": (True,), "both": (False, True)}[args.express]
+        for mode, n, express in ((m, int(x), e) for m in args.modes.split(",") for x in args.vehicles.split(",")
+                                 for e in expresses):
+            res = run_case(mode, n, seconds, Path(tmp), express=express, probe_key=args.probe_key,
+                           record=not args.no_record)
+            results["cases"].append(res)
+            lat, pl = res["probe"]["latency_ms"], res["publisher_loop"]
+            how = " express" if express else ""
+            print(f"{mode:6s} {n:2d} vehicles{how}: {res['published_per_s']:8.0f} "
+                  f"samples/s published, probe lost {res['probe']['lost']}, latency p50 {lat['p50']:.3f} p99 "
+                  f"{lat['p99']:.3f} max {lat['max']:.1f} ms; " + (
+                      f"recorder lost {res['recorder']['lost']} of {res['published']} "
+                      f"({res['recorder']['mcap_mb']:.1f} MB MCAP); " if res["recorder"] else "no recorder; ")
+                  + f"publisher "
+                  f"{pl['achieved_hz']:.1f} Hz, {pl['missed_deadlines']} missed; CPU/wall "
+                  + ", ".join(f"{k} {v:.2f}" for k, v in res["cpu_per_wall_s"].items()), flush=True)
+        wr = write_rate(write_samples, Path(tmp))
+        results["write_rate"] = wr
+        print(f"recorder alone: {wr['samples_per_s']:.0f} samples/s ({wr['json_mb_per_s']:.1f} MB/s of JSON, "
+              f"{wr['vehicles_at_200hz_equivalent']:.0f} vehicles' full-rate telemetry), {wr['written']} of "
+              f"{wr['samples']} read back, CPU/wall {wr['cpu_per_wall_s']:.2f}", flush=True)
+    results["machine"]["loadavg_after"] = os.getloadavg()
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
