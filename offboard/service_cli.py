@@ -173,6 +173,9 @@ def offboard_main(argv) -> int:
     ap.add_argument("--lockstep", action="store_true", help="the vehicle is `quadstation sim --lockstep`")
     ap.add_argument("--no-telemetry", action="store_true", help="do not open zenoh (no telemetry, no commands)")
     ap.add_argument("--json", default=None, metavar="PATH", help="write the result (RMS per axis) as JSON")
+    ap.add_argument("--wait-go", action="store_true",
+                    help="once connected and streaming, wait for a line on stdin before flying --mission (so that "
+                         "`up --vehicles N` starts its vehicles together, after its recorder and web view)")
     ap.add_argument("--stay", action="store_true",
                     help="after --mission, do not land: hover and serve zenoh commands until stopped, then land "
                          "(what `quadstation up` does; each vehicle of `up --vehicles N` runs this way)")
@@ -209,6 +212,10 @@ def offboard_main(argv) -> int:
                 time.sleep(0.5)
                 if svc.loop is not None and svc.loop.error is not None:
                     raise ServiceError(f"the loop failed: {svc.loop.error!r}")
+        if args.wait_go:
+            print("ready: waiting for a line on stdin to fly", flush=True)
+            if not sys.stdin.readline():
+                raise ServiceError("stdin closed before the go")
         from offboard.flight import fly_mission
         result = fly_mission(svc, args.mission, duration=args.duration, ready_timeout=args.ready_timeout, say=say,
                              land=not args.stay)

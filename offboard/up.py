@@ -2,10 +2,11 @@
 
 One built-in simulator process runs N vehicles (`quadstation sim --count N`: system ids 1..N, homes 2 m apart
 east, vehicle i sending to the API port + i - 1). One vehicle's OffboardService runs in this process. A fleet's
-run one per process (`quadstation offboard --mission M --stay`, named v1..vN on zenoh), each with its own link,
-fixed-rate loop and controller: three services in one process shared its GIL and flew at 160 Hz with 500 missed
-deadlines each and 0.9 m RMS in z (measured). The web view (`quadstation web`) and, with --record, the recorder
-(`quadstation record`) run as processes of their own.
+run one per process (`quadstation offboard --mission M --stay --wait-go`, named v1..vN on zenoh), each with its
+own link, fixed-rate loop and controller: three services in one process shared its GIL and flew at 160 Hz with
+500 missed deadlines each and 0.9 m RMS in z (measured). They fly together once the recorder and the web view are
+up, so that those processes' start-up is not in the take-off. The web view (`quadstation web`) and, with
+--record, the recorder (`quadstation record`) run as processes of their own.
 
 zenoh: one vehicle's service listens on the endpoint itself (as before). A fleet's services cannot all listen on
 one endpoint, and a zenoh router does not forward between peers (docs/telemetry.md, "Sessions"), so for N > 1 this
@@ -150,6 +151,8 @@ def main(argv) -> int:
                 web = helpers[-1].url
             print(f"web view: {web}", flush=True)
             flying = args.mission and args.mission != "none"
+            for m in members:            # together, once the recorder and the web view are up (their start-up
+                m.go()                   # CPU is kept out of the take-off)
             if flying and not fleet:
                 from offboard.flight import fly_mission
                 result = fly_mission(services[0], args.mission, land=False, say=say)
@@ -218,11 +221,11 @@ class _FleetMember:
                 str(args.vehicle), "--rate", f"{args.rate:g}", "--level", args.level,
                 "--realtime-priority", "off" if args.realtime_priority is None else str(args.realtime_priority)]
         if args.mission and args.mission != "none":
-            argv += ["--mission", args.mission, "--stay"]
+            argv += ["--mission", args.mission, "--stay", "--wait-go"]
         if args.quiet:
             argv.append("--quiet")
         self.proc = subprocess.Popen([*quadstation_command(), *argv], stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True, bufsize=1,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.PIPE, text=True, bufsize=1,
                                      start_new_session=True)
         self._marker = f"{args.mission} with {args.controller}: "
         self._thread = threading.Thread(target=self._copy, name=f"fleet-{name}", daemon=True)
@@ -232,17 +235,25 @@ class _FleetMember:
         for line in self.proc.stdout:
             line = line.rstrip("\n")
             self.lines.append(line)
-            if line.startswith(("vehicle ", "serving zenoh commands")):
+            if line.startswith(("ready: waiting", "serving zenoh commands")):
                 self.started.set()
             if line.startswith(self._marker):
                 self.mission_done = True
             print(f"{self.name}: {line}", flush=True)
         self.started.set()
 
+    def go(self) -> None:
+        """Fly now (the member waits for this line once it streams setpoints: --wait-go)."""
+        try:
+            self.proc.stdin.write("go\n")
+            self.proc.stdin.flush()
+        except (BrokenPipeError, OSError):
+            pass                         # it has stopped: check() says so
+
     def wait_started(self, sim) -> None:
         from offboard.service import ServiceError
 
-        self.started.wait(30.0)
+        self.started.wait(60.0)
         if self.proc.poll() is not None or not self.started.is_set():
             raise ServiceError(f"{self.name}: the offboard service did not start:\n" + "\n".join(self.lines[-20:])
                                + f"\n{sim.log()}")
