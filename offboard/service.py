@@ -428,6 +428,9 @@ class OffboardService:
         cfg = self.config
         self._session = open_session("peer", cfg.zenoh_connect, cfg.zenoh_listen)
         self._telemetry = TelemetryPublisher(self._session, cfg.name)
+        # the link's traffic so far is kept TLOG_HOLD s from now, while zenoh reports a recorder's match (a hold
+        # counted from the service's creation cleared it: 1-2 of 2800 lockstep setpoints were missing, twice)
+        self._tlog_kept = time.monotonic()
         threading.Thread(target=self._telemetry_worker, name=f"telemetry-{cfg.name}", daemon=True).start()
         from offboard.service_commands import command_handlers
         self._commands_server = CommandServer(self._session, cfg.name, command_handlers(self))
@@ -467,6 +470,8 @@ class OffboardService:
                 self.loop.stop()
             except RuntimeError as exc:
                 log.error("%s", exc)
+        with self._lockstep_lock:     # a lockstep period in progress ends (no new one starts once closed), so
+            pass                      # its setpoint is in the final .tlog batch
         if self._telemetry is not None:
             try:
                 self._pump_tlog(final=True)
@@ -505,7 +510,7 @@ class OffboardService:
             self._t_att = now
         if used and self._sync:
             self._measured.set()
-        if self.config.lockstep and used and kind == "ODOMETRY" and self.phase != "connecting":
+        if self.config.lockstep and used and kind == "ODOMETRY" and self.phase != "connecting" and not self._closed:
             self._lockstep_period(msg.time_usec)
 
     def _reports_applied(self) -> bool:

@@ -46,8 +46,14 @@ def test_default_streams_and_their_contents_at_rest(make_sim):
     for kind in ("HEARTBEAT", "SYSTEM_TIME", "BATTERY_STATUS"):
         assert 1 <= count.get(kind, 0) <= 3, (kind, count.get(kind))            # 1 Hz
     assert 3 <= count.get("SYS_STATUS", 0) <= 5 and 3 <= count.get("EXTENDED_SYS_STATE", 0) <= 5
-    assert 15 <= count.get("ALTITUDE", 0) <= 25 and count.get("HOME_POSITION", 0) >= 1
+    assert 15 <= count.get("ALTITUDE", 0) <= 25
+    # HOME_POSITION is at 0.5 Hz: a 2.0 s window can fall between two (a fresh-clone CI run saw none); one comes
+    # within any 2.5 s
+    home = None if count.get("HOME_POSITION") else api.wait("HOME_POSITION", timeout=2.5)
+    assert count.get("HOME_POSITION", 0) >= 1 or home is not None
     last = {m.get_type(): m for m in msgs}
+    if home is not None:
+        last["HOME_POSITION"] = home
     gp = last["GLOBAL_POSITION_INT"]
     assert abs(gp.lat - round(HOME[0] * 1e7)) <= 1 and abs(gp.lon - round(HOME[1] * 1e7)) <= 1
     assert gp.alt == 488000 and gp.relative_alt == 0
