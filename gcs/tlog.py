@@ -87,21 +87,25 @@ class TlogWriter:
             self._f.close()
 
 
+def frame_length(data: bytes, i: int = 0) -> int | None:
+    """The length of the MAVLink frame that starts at data[i], from its header: MAVLink 2 (0xFD) 12 + payload,
+    + 13 when signed; MAVLink 1 (0xFE) 8 + payload. None when data[i] starts no frame or its header is cut off."""
+    size = len(data)
+    if i < size and data[i] == 0xFD and i + 3 <= size:
+        return 12 + data[i + 1] + (13 if data[i + 2] & 0x01 else 0)
+    if i < size and data[i] == 0xFE and i + 2 <= size:
+        return 8 + data[i + 1]
+    return None
+
+
 def count_records(data: bytes) -> int:
-    """The whole records in .tlog bytes, by walking the frames' own lengths (MAVLink 1 0xFE, 2 0xFD)."""
+    """The whole records in .tlog bytes, by walking the frames' own lengths (frame_length)."""
     n, i, size = 0, 0, len(data)
     while i + 8 < size:
-        magic = data[i + 8]
-        if i + 10 > size:
-            break
-        plen = data[i + 9]
-        if magic == 0xFD:
-            flen = 12 + plen + (13 if i + 10 < size and data[i + 10] & 0x01 else 0)
-        elif magic == 0xFE:
-            flen = 8 + plen
-        else:
-            raise ValueError(f"not .tlog data: byte {i + 8} is 0x{magic:02x}, not a MAVLink frame start")
-        if i + 8 + flen > size:
+        if data[i + 8] not in (0xFD, 0xFE):
+            raise ValueError(f"not .tlog data: byte {i + 8} is 0x{data[i + 8]:02x}, not a MAVLink frame start")
+        flen = frame_length(data, i + 8)
+        if flen is None or i + 8 + flen > size:
             break
         i += 8 + flen
         n += 1

@@ -138,6 +138,16 @@ def result_line(svc, mission: str, controller: str, result) -> str:
             "corrections; hovering, Ctrl-C lands and stops")
 
 
+def _serve_until_stopped(svc) -> None:
+    """Serve zenoh commands until a stop signal (KeyboardInterrupt / Stopped) or the loop fails (ServiceError)."""
+    from offboard.service import ServiceError
+
+    while True:
+        time.sleep(0.5)
+        if svc.loop is not None and svc.loop.error is not None:
+            raise ServiceError(f"the loop failed: {svc.loop.error!r}")
+
+
 def _land_and_wait(svc, say) -> None:
     """On a stop: land the vehicle if it is armed (or hand it back in hold), wait until it is disarmed."""
     if svc.link is None or not svc.armed:
@@ -208,10 +218,7 @@ def offboard_main(argv) -> int:
         svc.start()
         if args.mission is None:
             say(f"serving zenoh commands on quad/{args.name}/cmd/* (Ctrl-C stops)")
-            while True:
-                time.sleep(0.5)
-                if svc.loop is not None and svc.loop.error is not None:
-                    raise ServiceError(f"the loop failed: {svc.loop.error!r}")
+            _serve_until_stopped(svc)
         if args.wait_go:
             print("ready: waiting for a line on stdin to fly", flush=True)
             if not sys.stdin.readline():
@@ -221,10 +228,7 @@ def offboard_main(argv) -> int:
                              land=not args.stay)
         if args.stay:
             print(result_line(svc, args.mission, args.controller, result), flush=True)
-            while True:                                   # hovering, serving commands, until stopped
-                time.sleep(0.5)
-                if svc.loop is not None and svc.loop.error is not None:
-                    raise ServiceError(f"the loop failed: {svc.loop.error!r}")
+            _serve_until_stopped(svc)                     # hovering, serving commands
         print(f"{'completed' if result.completed else 'FAILED: ' + result.reason}; mission RMS over "
               f"{result.mission_s:.1f} s: x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m, "
               f"phi {result.rms[0]:.4f} theta {result.rms[1]:.4f} psi {result.rms[2]:.4f} rad", flush=True)

@@ -12,6 +12,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from gcs.tlog import frame_length
+
 ROOT = Path(__file__).resolve().parents[1]
 _SERIAL = itertools.count()
 
@@ -47,12 +49,10 @@ def iter_frames(data: bytes):
     """(msgid, frame bytes) of each MAVLink 1/2 frame in a datagram (no CRC check: for counting and filtering)."""
     i = 0
     while i < len(data):
-        stx = data[i]
-        if stx == 0xFD and i + 10 <= len(data):
-            n = 10 + data[i + 1] + 2 + (13 if data[i + 2] & 0x01 else 0)
+        n = frame_length(data, i)
+        if n is not None and data[i] == 0xFD and i + 10 <= len(data):
             msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-        elif stx == 0xFE and i + 6 <= len(data):
-            n = 6 + data[i + 1] + 2
+        elif n is not None and data[i] == 0xFE and i + 6 <= len(data):
             msgid = data[i + 5]
         else:
             return

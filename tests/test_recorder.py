@@ -11,6 +11,7 @@ import signal
 import subprocess
 import time
 from collections import Counter
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -40,6 +41,19 @@ def _publish(pub: TelemetryPublisher, seconds: float, rate: float = 200.0, t0: f
     return n
 
 
+@contextmanager
+def _publisher_and_recorder_sessions():
+    """A publisher's session listening on a fresh loopback endpoint and a recorder's session joined to it."""
+    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    pub_session = open_session("peer", listen=endpoint)
+    rec_session = open_session("peer", connect=endpoint)
+    try:
+        yield pub_session, rec_session
+    finally:
+        rec_session.close()
+        pub_session.close()
+
+
 def _wait(pred, timeout: float) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -50,11 +64,8 @@ def _wait(pred, timeout: float) -> bool:
 
 
 def test_every_published_sample_is_in_the_mcap_with_its_schema_and_times(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
-    pub_session = open_session("peer", listen=endpoint)
-    rec_session = open_session("peer", connect=endpoint)
     path = tmp_path / "flight.mcap"
-    try:
+    with _publisher_and_recorder_sessions() as (pub_session, rec_session):
         rec = McapRecorder(rec_session, path)
         pub = TelemetryPublisher(pub_session, "r1")
         time.sleep(1.0)                                   # the subscriber declared on both sides
@@ -62,9 +73,6 @@ def test_every_published_sample_is_in_the_mcap_with_its_schema_and_times(tmp_pat
         published = {f"quad/r1/{topic}": n for topic, n in pub.published.items() if n}
         assert _wait(lambda: rec.recorded >= sum(published.values()), 10.0), (rec.counts, published)
         rec.close()
-    finally:
-        rec_session.close()
-        pub_session.close()
     assert rec.counts == published and rec.dropped == 0
     assert rec.skipped > 0                                  # the display copies were seen and left out
     with path.open("rb") as f:
@@ -140,38 +148,26 @@ def test_record_refuses_a_bad_duration(capsys):
 
 def test_the_recorder_writes_what_is_queued_when_closed(tmp_path):
     """close() drains the queue before finishing: nothing received is lost at a normal stop."""
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
-    pub_session = open_session("peer", listen=endpoint)
-    rec_session = open_session("peer", connect=endpoint)
-    try:
+    with _publisher_and_recorder_sessions() as (pub_session, rec_session):
         rec = McapRecorder(rec_session, tmp_path / "x" / "y.mcap")
         time.sleep(1.0)
         pub = TelemetryPublisher(pub_session, "c1", display_hz=None)
         _publish(pub, 0.5)
         assert _wait(lambda: rec.recorded + len(rec._q) >= sum(pub.published.values()), 10.0)
         rec.close()
-    finally:
-        rec_session.close()
-        pub_session.close()
     assert rec.recorded == sum(pub.published.values())
     assert sum(1 for _ in read_messages(Path(tmp_path / "x" / "y.mcap"), tolerate_truncation=False)) == rec.recorded
 
 
 def _record_flight(tmp_path, seconds: float = 2.0) -> tuple[Path, dict]:
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
-    pub_session = open_session("peer", listen=endpoint)
-    rec_session = open_session("peer", connect=endpoint)
     path = tmp_path / "src.mcap"
-    try:
+    with _publisher_and_recorder_sessions() as (pub_session, rec_session):
         rec = McapRecorder(rec_session, path)
         time.sleep(1.0)
         pub = TelemetryPublisher(pub_session, "rp1")
         _publish(pub, seconds)
         assert _wait(lambda: rec.recorded >= sum(pub.published.values()), 10.0)
         rec.close()
-    finally:
-        rec_session.close()
-        pub_session.close()
     return path, dict(rec.counts)
 
 
