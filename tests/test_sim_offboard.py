@@ -46,14 +46,17 @@ def attitude_sp(roll=0.0, pitch=0.0, yaw=0.0, thrust=0.5, rates=(0.0, 0.0, 0.0),
     return M.MAVLink_set_attitude_target_message(0, 1, 1, mask, list(q), *rates, thrust)
 
 
-def stream(c: Client, make, seconds: float, period: float = 0.05, until=None):
-    """Send make() every period for up to `seconds`; return the first message for which until(msg) holds."""
+def stream(c: Client, make, seconds: float, period: float = 0.05, until=None, texts: list | None = None):
+    """Send make() every period for up to `seconds`; return the first message for which until(msg) holds.
+    Each STATUSTEXT seen is appended to `texts`, so a failed wait can say what the vehicle reported."""
     end = time.monotonic() + seconds
     while time.monotonic() < end:
         c.send(make())
         new = c.pump(period, early=False)
         c.inbox.clear()
         for m in new:
+            if texts is not None and m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
             if until is not None and until(m):
                 return m
     return None
@@ -190,26 +193,31 @@ def test_offboard_needs_a_fresh_valid_stream(make_sim):
 
 
 def test_position_and_velocity_setpoints_then_loss_failsafe(make_sim):
-    params = {"COM_OF_LOSS_T": 0.5, "SIM_OBL_LAND_T": 1.0, "COM_DISARM_LAND": 0.5}
+    # COM_OF_LOSS_T 2 s of sim time is 0.8 s of wall time at SPEED 2.5: a stall of the sending test process
+    # (a loaded CI machine once stalled it past 0.5 s of sim time) must not fail the vehicle safe mid-test.
+    params = {"COM_OF_LOSS_T": 2.0, "SIM_OBL_LAND_T": 1.0, "COM_DISARM_LAND": 0.5}
     srv, api, gcs = make_sim(speed=SPEED, params=params)
     rt = srv.runtimes[0]
-    stream(api, lambda: local_sp(z=-1.0), 0.2)
+    texts: list[str] = []
+    stream(api, lambda: local_sp(z=-1.0), 0.2, texts=texts)
     assert api.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == M.MAV_RESULT_ACCEPTED
     assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
-    assert stream(api, lambda: local_sp(z=-1.0), 6, until=lpos(lambda m: abs(m.z + 1.0) < 0.05)) is not None
+    assert stream(api, lambda: local_sp(z=-1.0), 6, until=lpos(lambda m: abs(m.z + 1.0) < 0.05),
+                  texts=texts) is not None, texts
     assert stream(api, lambda: local_sp(x=1.5, z=-1.0), 6,
-                  until=lpos(lambda m: abs(m.x - 1.5) < 0.05 and abs(m.vx) < 0.05)) is not None
+                  until=lpos(lambda m: abs(m.x - 1.5) < 0.05 and abs(m.vx) < 0.05), texts=texts) is not None, texts
     # a NaN setpoint in the stream is rejected and does not move the vehicle
     api.send(local_sp(x=NAN, z=-1.0))
     assert stream(api, lambda: local_sp(x=1.5, z=-1.0), 1.0,
                   until=lambda m: m.get_type() == "STATUSTEXT" and "rejected" in m.text) is not None
-    p = stream(api, lambda: local_sp(x=1.5, z=-1.0), 0.3, until=lpos(lambda m: True))
-    assert abs(p.x - 1.5) < 0.05 and rt.vehicle.offboard.rejected == 1
+    p = stream(api, lambda: local_sp(x=1.5, z=-1.0), 0.3, until=lpos(lambda m: True), texts=texts)
+    assert abs(p.x - 1.5) < 0.05 and rt.vehicle.offboard.rejected == 1, texts
     # velocity north with the altitude held by position: the type mask is honoured per axis
     vel_mask = 0b1100_1110_0011                          # x, y position and vz ignored
     m = stream(api, lambda: local_sp(vx=0.6, z=-1.0, mask=vel_mask), 5,
-               until=lpos(lambda m: abs(m.vx - 0.6) < 0.05 and abs(m.z + 1.0) < 0.05))
-    assert m is not None
+               until=lpos(lambda m: abs(m.vx - 0.6) < 0.05 and abs(m.z + 1.0) < 0.05), texts=texts)
+    assert m is not None, texts
+    assert not any("lost" in t for t in texts), texts     # the stream was never lost before it stops below
     # the stream stops: failsafe (hold, then land), said in STATUSTEXT
     api.drain()
     assert wait_text(api, "offboard setpoints lost", 3) is not None
