@@ -69,6 +69,9 @@ log = logging.getLogger("quadstation.offboard")
 LEVELS = ("auto", "torque", "attitude", "position")
 SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
+# what the lockstep vehicle advances one period for (sim_bridge/server.py)
+LOCKSTEP_SETPOINTS = frozenset(("SET_ACTUATOR_CONTROL_TARGET", "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
+                                "SET_POSITION_TARGET_GLOBAL_INT"))
 LIFTOFF_HEIGHT = 0.02        # m above it: off the ground (compensators restart, see _liftoff)
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
@@ -239,9 +242,10 @@ class OffboardService:
         self._last_loop_pub = -math.inf
         self._status_key = None
         self._t_att: float | None = None
-        self._lockstep_lock = threading.Lock()
+        self._lockstep_lock = threading.RLock()   # _step sends (and counts) its setpoint inside a period
         self._lockstep_vt = -1
         self._lockstep_ticks = 0
+        self._lockstep_outstanding = 0      # setpoints sent that the lockstep vehicle has not answered yet
         self._closed = False
         self._tq: deque = deque(maxlen=TELEMETRY_QUEUE)
         self._tq_ready = threading.Event()
@@ -510,8 +514,8 @@ class OffboardService:
             self._t_att = now
         if used and self._sync:
             self._measured.set()
-        if self.config.lockstep and used and kind == "ODOMETRY" and self.phase != "connecting" and not self._closed:
-            self._lockstep_period(msg.time_usec)
+        if self.config.lockstep and kind == "ODOMETRY" and (used or msg.get_srcSystem() == self.sysid):
+            self._lockstep_period(msg.time_usec)      # a rejected ODOMETRY still answers a setpoint
 
     def _reports_applied(self) -> bool:
         """The built-in sim in real time at the torque level reports the input it held each period
@@ -542,10 +546,19 @@ class OffboardService:
             self.event("link regained: the vehicle is heard again; check its mode before flying on", "warning")
 
     def _lockstep_period(self, time_usec: int) -> None:
+        """One period per ODOMETRY that answers the last setpoint sent. Every setpoint advances the lockstep
+        vehicle one period and is answered by one ODOMETRY; a period runs only when no other setpoint is still
+        unanswered, so exactly one setpoint is in flight. Without that, a start-up kick answered after the
+        phase left "connecting" began a second chain, and from then on each setpoint was applied one period
+        late, or not, as the two chains happened to interleave: hpc-erlsm lifted off into a torque limit cycle
+        in 8 of 30 lockstep trials on the circle (docs/offboard-service.md, "Trials")."""
         with self._lockstep_lock:
             if time_usec == self._lockstep_vt:
                 return
             self._lockstep_vt = time_usec
+            self._lockstep_outstanding = max(0, self._lockstep_outstanding - 1)
+            if self._lockstep_outstanding or self.phase == "connecting" or self._closed:
+                return
             now = time.monotonic()
             tick = LoopTick(self._lockstep_ticks, now, now, self.period)
             self._lockstep_ticks += 1
@@ -563,6 +576,9 @@ class OffboardService:
 
     def _send(self, msgs) -> None:
         for m in msgs:
+            if self.config.lockstep and m.get_type() in LOCKSTEP_SETPOINTS:
+                with self._lockstep_lock:
+                    self._lockstep_outstanding += 1
             self.link.send(m)
 
     # --- the period -------------------------------------------------------------------------------------------------

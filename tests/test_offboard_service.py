@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from sim_peer import Client, wait_text
 
+from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
 from offboard.flight import fly_mission
@@ -74,10 +75,12 @@ def test_no_vehicle_is_a_clear_failure_exit_1(capsys):
 
 # --- real time, torque level, with a controller switch, a perturbation and zenoh telemetry ------------------------
 def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
-    sim, port = start_sim(tmp_path)
+    # scheduled as `quadstation up` and `trial` schedule them by default (SCHED_FIFO, docs/offboard-loop.md):
+    # at normal priority on a VM whose idle vCPU wakes up to 1 ms late, this flight went 0.38 m off in x
+    sim, port = start_sim(tmp_path, "--realtime-priority", str(SIM_PRIORITY))
     endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", name="rt1", keep_log=True,
-                        zenoh_listen=endpoint)
+                        zenoh_listen=endpoint, realtime_priority=LOOP_PRIORITY)
     svc = OffboardService(cfg)
     session = None
     try:
