@@ -165,18 +165,29 @@ def _by_id(page: Page, element_id: str, tag: str = "", css: str = "") -> Locator
     return page.locator(f'{tag}[id="{element_id}"]{css}')
 
 
-def select_dropdown(page: Page, label: str, option: str, timeout_s: float = 10) -> None:
-    """Choose `option` in the viser dropdown labelled `label` (a searchable Mantine Select)."""
+def select_dropdown(page: Page, label: str, option: str, timeout_s: float = 10, attempts: int = 2) -> None:
+    """Choose `option` in the viser dropdown labelled `label` (a searchable Mantine Select). A click that times
+    out is tried again from the start, once by default: software-rendered Chromium on a loaded 2-core machine
+    once sat on a visible, stable option for the whole 10 s (CI)."""
     timeout_ms = timeout_s * 1000
     combobox = _by_id(page, input_id(page, label, timeout_s), "input", '[role="combobox"]')
-    expect(combobox).to_be_enabled(timeout=timeout_ms)
-    combobox.click(timeout=timeout_ms)
-    expect(combobox).to_have_attribute("aria-expanded", "true", timeout=timeout_ms)
-    listbox_id = combobox.get_attribute("aria-controls")
-    if not listbox_id:
-        raise RuntimeError(f"dropdown {label!r} opened without an aria-controls listbox")
-    _by_id(page, listbox_id).get_by_role("option", name=option, exact=True).click(timeout=timeout_ms)
-    expect(combobox).to_have_value(option, timeout=timeout_ms)
+    for attempt in range(1, attempts + 1):
+        try:
+            expect(combobox).to_be_enabled(timeout=timeout_ms)
+            if combobox.get_attribute("aria-expanded") != "true":
+                combobox.click(timeout=timeout_ms)
+            expect(combobox).to_have_attribute("aria-expanded", "true", timeout=timeout_ms)
+            listbox_id = combobox.get_attribute("aria-controls")
+            if not listbox_id:
+                raise RuntimeError(f"dropdown {label!r} opened without an aria-controls listbox")
+            _by_id(page, listbox_id).get_by_role("option", name=option, exact=True).click(timeout=timeout_ms)
+            expect(combobox).to_have_value(option, timeout=timeout_ms)
+            break
+        except (PlaywrightTimeoutError, AssertionError):
+            if combobox.input_value() == option:
+                break                          # the click landed; only its acknowledgement was late
+            if attempt == attempts:
+                raise
     time.sleep(_SETTLE_S)
 
 
