@@ -2,17 +2,21 @@
 
     uv run python benchmarks/bench_telemetry.py [--seconds 10] [--vehicles 1,10] [--modes peer,router] [--json P]
     uv run python benchmarks/bench_telemetry.py --quick            # 3 s per case
-    options: --express on|both (zenoh express publishers), --probe-key 'quad/*/state', --no-record
+    options: --layout processes|both (a publisher process per vehicle), --express on|both (zenoh express
+             publishers), --probe-key 'quad/*/state', --no-record
 
 Each case runs three processes that meet only over zenoh on loopback (and a fourth, `quadstation router`, in
 router mode):
 - the publisher (this process): N TelemetryPublishers, stepped together by a FixedRateLoop at 200 Hz; each
   period every vehicle publishes what the offboard service publishes per period (state, reference, control,
   compensator with HPC's three loops, errors: payloads built by offboard.telemetry_out.period_payloads from a
-  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). The N vehicles' samples
-  leave in one burst per period: the worst case for latency (N services of their own would spread them; one
-  Python process could not keep N x 200 Hz sub-periods, tried). Each payload's `t` is
-  the publisher's time.monotonic() at the put, so a receiver on the same machine reads the latency off it.
+  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). Two layouts:
+  `--layout one` (the default): all N vehicles in this process, their samples leaving in one burst per period,
+  the worst case for latency (one Python process could not keep N x 200 Hz sub-periods, tried);
+  `--layout processes` (router mode): each vehicle's publisher in a process of its own with its loop at a random
+  phase of the period, as `quadstation up --vehicles N` runs N services (a fleet meets at a router).
+  Each payload's `t` is the publisher's time.monotonic() at the put, so a receiver on the same machine reads the
+  latency off it.
 - a probe (this script with --probe): subscribes to `quad/*/*` (every full-rate topic of every vehicle) and
   keeps now - t of every sample (CLOCK_MONOTONIC is one clock for all processes of a machine).
 - the recorder: `quadstation record --key 'quad/**'`, as a user runs it; its MCAP is read back afterwards and
@@ -48,6 +52,7 @@ sys.path.insert(0, str(ROOT))
 
 RATE = 200.0
 LOOP_EVERY = 4                       # the loop topic every 4th period: 50 Hz, as the service
+LAYOUTS = ("one", "processes")       # the vehicles' publishers: all in this process, or one process each
 
 
 # ---------------------------------------------------------------------------------------------- the probe
@@ -106,7 +111,8 @@ def _period_messages():
     return st, r, cmd, Xd, E
 
 
-def publish_case(endpoint: str, listen: bool, vehicles: int, seconds: float, express: bool = False) -> dict:
+def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = False) -> dict:
+    """A session, a TelemetryPublisher per vehicle name and the 200 Hz loop that publishes them all."""
     from gcs.telemetry.bus import TelemetryPublisher
     from gcs.telemetry.schemas import LoopMsg
     from gcs.telemetry.session import open_session
@@ -114,7 +120,7 @@ def publish_case(endpoint: str, listen: bool, vehicles: int, seconds: float, exp
     from offboard.telemetry_out import period_payloads
 
     session = open_session("peer", listen=endpoint) if listen else open_session("peer", connect=endpoint)
-    pubs = [TelemetryPublisher(session, f"b{i + 1}", express=express) for i in range(vehicles)]
+    pubs = [TelemetryPublisher(session, name, express=express) for name in names]
     st, r, cmd, Xd, E = _period_messages()
     rms = np.full(6, 1e-3)
     limits: list[str] = []
@@ -134,7 +140,36 @@ def publish_case(endpoint: str, listen: bool, vehicles: int, seconds: float, exp
         tick.mark("publish")
 
     loop = FixedRateLoop(RATE, step, name="bench-publisher")
-    return {"session": session, "pubs": pubs, "loop": loop, "seconds": seconds}
+    return {"session": session, "pubs": pubs, "loop": loop}
+
+
+def _loop_summary(stats: dict) -> dict:
+    return {"achieved_hz": stats["achieved_hz"], "missed_deadlines": stats["missed_deadlines"],
+            "publish_ms_p50": stats["compute_ms"]["total"]["p50"],
+            "publish_ms_p99": stats["compute_ms"]["total"]["p99"]}
+
+
+def publisher_child_main(endpoint: str, name: str, express: bool) -> int:
+    """One vehicle's publisher in a process of its own, as `up --vehicles N` runs each vehicle's service.
+    stdin: `go T0 SECONDS` (T0 on CLOCK_MONOTONIC: this vehicle's phase); stdout: `ready`, then one JSON line."""
+    case = publish_case(endpoint, listen=False, names=[name], express=express)
+    pub, loop = case["pubs"][0], case["loop"]
+    end = time.monotonic() + 15.0
+    while time.monotonic() < end and not pub.matching("state"):
+        time.sleep(0.05)
+    print("ready", flush=True)
+    _, t0, seconds = sys.stdin.readline().split()
+    cpu0, wall0 = time.process_time(), time.monotonic()
+    stats = loop.run(duration=float(seconds), t0=float(t0))
+    cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
+    time.sleep(1.0)                                   # the last batches leave before the session closes
+    published = {f"quad/{name}/{topic}": n for topic, n in pub.published.items() if n}
+    pub.close()
+    case["session"].close()
+    print(json.dumps({"published": published, "loop": _loop_summary(stats), "wall_s": wall,
+                      "cpu_per_wall_s": cpu / wall}),
+          flush=True)
+    return 0
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -144,26 +179,36 @@ def _cpu_seconds(pid: int) -> float:
 
 
 def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: bool = False,
-             probe_key: str = "quad/*/*", record: bool = True) -> dict:
+             probe_key: str = "quad/*/*", record: bool = True, layout: str = "one", seed: int = 1) -> dict:
+    """One case. layout "one": the N vehicles published by this process, in one burst per period; "processes":
+    each vehicle's publisher in a process of its own (publisher_child_main), its loop at a random phase of the
+    period (seeded), as `up --vehicles N` runs them (router mode only: a fleet meets at a router)."""
     from gcs.telemetry.recorder import read_messages
     from sim_bridge.process import free_udp_port, quadstation_command, terminate
 
+    if layout not in LAYOUTS:
+        raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
+    if layout == "processes" and mode != "router":
+        raise ValueError("the processes layout runs through a router (a fleet meets at one): use --modes router")
     port = free_udp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    procs = []
+    names = [f"b{i + 1}" for i in range(vehicles)]
+    procs, children = [], []
+    case = None
     try:
         if mode == "router":
             router = subprocess.Popen([*quadstation_command(), "router", "--listen", endpoint],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
             procs.append(router)
             time.sleep(1.5)
-        case = publish_case(endpoint, listen=(mode == "peer"), vehicles=vehicles, seconds=seconds, express=express)
-        probe_out = workdir / f"probe-{mode}-{vehicles}.json"
+        if layout == "one":
+            case = publish_case(endpoint, listen=(mode == "peer"), names=names, express=express)
+        probe_out = workdir / f"probe-{mode}-{vehicles}-{layout}.json"
         probe = subprocess.Popen([sys.executable, __file__, "--probe", endpoint, "--probe-out", str(probe_out),
                                   "--probe-key", probe_key],
                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT)
         procs.append(probe)
-        mcap = workdir / f"rec-{mode}-{vehicles}.mcap"
+        mcap = workdir / f"rec-{mode}-{vehicles}-{layout}.mcap"
         rec = None
         if record:
             rec = subprocess.Popen([*quadstation_command(), "record", "--zenoh-connect", endpoint, "--out",
@@ -171,18 +216,54 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
             procs.append(rec)
             assert rec.stdout.readline().startswith("recording")
         assert probe.stdout.readline().strip() == "ready"
-        pubs, loop = case["pubs"], case["loop"]
-        end = time.monotonic() + 15.0
-        while time.monotonic() < end and not all(p.matching("state") for p in pubs):
-            time.sleep(0.05)
+        if layout == "processes":
+            for name in names:
+                children.append(subprocess.Popen(
+                    [sys.executable, __file__, "--publisher-child", endpoint, "--child-name", name,
+                     *(["--express", "on"] if express else [])],
+                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT))
+            procs.extend(children)
+            for c in children:
+                assert c.stdout.readline().strip() == "ready"
+        else:
+            end = time.monotonic() + 15.0
+            while time.monotonic() < end and not all(p.matching("state") for p in case["pubs"]):
+                time.sleep(0.05)
         time.sleep(1.5)                                  # both subscribers routed to every publisher
         cpu0 = {p.pid: _cpu_seconds(p.pid) for p in procs}
         self0 = time.process_time()
         wall0 = time.monotonic()
-        stats = loop.run(duration=seconds)
-        wall = time.monotonic() - wall0
-        cpu = {p.pid: _cpu_seconds(p.pid) - cpu0[p.pid] for p in procs}
-        self_cpu = time.process_time() - self0
+        if layout == "processes":
+            rng = np.random.default_rng(seed)
+            go = time.monotonic() + 0.2
+            for c in children:                        # each vehicle's loop at its own phase of the period
+                c.stdin.write(f"go {go + rng.uniform(0.0, 1.0 / RATE):.9f} {seconds}\n")
+                c.stdin.flush()
+            reports = [json.loads(c.stdout.readline()) for c in children]
+            wall = max(r["wall_s"] for r in reports)  # the loops' own run time (the rates are over it)
+            for c in children:
+                c.wait(30)
+            loops = [r["loop"] for r in reports]
+            loop_summary = {"achieved_hz": min(x["achieved_hz"] for x in loops),
+                            "missed_deadlines": sum(x["missed_deadlines"] for x in loops),
+                            "publish_ms_p50": float(np.median([x["publish_ms_p50"] for x in loops])),
+                            "publish_ms_p99": max(x["publish_ms_p99"] for x in loops)}
+            publisher_cpu = sum(r["cpu_per_wall_s"] for r in reports)
+            published = Counter()
+            for r in reports:
+                published.update(r["published"])
+        else:
+            stats = case["loop"].run(duration=seconds)
+            wall = time.monotonic() - wall0
+            publisher_cpu = (time.process_time() - self0) / wall
+            loop_summary = _loop_summary(stats)
+            published = Counter()
+            for p in case["pubs"]:
+                for topic, n in p.published.items():
+                    if n:
+                        published[f"quad/{p.vehicle}/{topic}"] += n
+        elapsed = time.monotonic() - wall0          # the other processes' CPU is over all of it
+        cpu = {p.pid: (_cpu_seconds(p.pid) - cpu0[p.pid]) / elapsed for p in procs if p not in children}
         time.sleep(1.0)
         probe.stdin.close()
         probe.wait(60)
@@ -190,17 +271,13 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
         if rec is not None:
             rec.send_signal(signal.SIGINT)
             rec_out = rec.communicate(timeout=120)[0]
-        published = Counter()
-        for p in pubs:
-            for topic, n in p.published.items():
-                if n:
-                    published[f"quad/{p.vehicle}/{topic}"] += n
         recorded = Counter(k for k, *_ in read_messages(mcap)) if rec is not None else Counter()
         got = json.loads(probe_out.read_text())
-        for p in pubs:
-            p.close()
-        case["session"].close()
     finally:
+        if case is not None:
+            for p in case["pubs"]:
+                p.close()
+            case["session"].close()
         for p in procs:
             if p.poll() is None:
                 terminate(p)
@@ -210,19 +287,18 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
     lost_probe = {k: published[k] - got["counts"].get(k, 0) for k in probed
                   if published[k] != got["counts"].get(k, 0)}
     return {
-        "mode": mode, "vehicles": vehicles, "express": express, "seconds": round(wall, 3),
+        "mode": mode, "vehicles": vehicles, "layout": layout, "express": express, "seconds": round(wall, 3),
         "published": n_pub, "published_per_s": n_pub / wall,
-        "publisher_loop": {"achieved_hz": stats["achieved_hz"], "missed_deadlines": stats["missed_deadlines"],
-                           "publish_ms_p50": stats["compute_ms"]["total"]["p50"],
-                           "publish_ms_p99": stats["compute_ms"]["total"]["p99"]},
+        "publisher_loop": loop_summary,
         "probe": {"key": probe_key, "received": got["received"], "lost": sum(lost_probe.values()),
                   "latency_ms": got["latency_ms"]},
         "recorder": None if rec is None else {
             "recorded": sum(recorded.values()), "lost": sum(lost_rec.values()), "lost_by_key": lost_rec,
             "mcap_mb": mcap.stat().st_size / 1e6, "summary": rec_out.strip().splitlines()[-1:]},
-        "cpu_per_wall_s": {"publisher": self_cpu / wall, "probe": cpu[probe.pid] / wall,
-                           **({"recorder": cpu[rec.pid] / wall} if rec is not None else {}),
-                           **({"router": cpu[procs[0].pid] / wall} if mode == "router" else {})},
+        "cpu_per_wall_s": {"publisher" if layout == "one" else "publishers": publisher_cpu,
+                           "probe": cpu[probe.pid],
+                           **({"recorder": cpu[rec.pid]} if rec is not None else {}),
+                           **({"router": cpu[procs[0].pid]} if mode == "router" else {})},
     }
 
 
@@ -275,7 +351,14 @@ def main(argv=None) -> int:
     ap.add_argument("--express", default="off", choices=("off", "on", "both"),
                     help="zenoh express publishers (no batching): off (the service's default), on, or both side by "
                          "side")
+    ap.add_argument("--layout", default="one", choices=(*LAYOUTS, "both"),
+                    help="the vehicles' publishers: one (all in this process, one burst per period: the worst "
+                         "case), processes (a process each at a random phase, as `up --vehicles N` runs them; "
+                         "router mode only), or both side by side")
+    ap.add_argument("--seed", type=int, default=1, help="the random phases of the processes layout")
     ap.add_argument("--json", default=None, metavar="PATH")
+    ap.add_argument("--publisher-child", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--child-name", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--probe", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--probe-out", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--probe-key", default="quad/*/*",
@@ -283,19 +366,25 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.probe:
         return probe_main(args.probe, args.probe_out, args.probe_key)
+    if args.publisher_child:
+        return publisher_child_main(args.publisher_child, args.child_name, args.express == "on")
     seconds = 3.0 if args.quick else args.seconds
     write_samples = 50_000 if args.quick else args.write_samples
     results = {"machine": {"cpus": os.cpu_count(), "loadavg_before": os.getloadavg()}, "cases": []}
     with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as tmp:
         expresses = {"off": (False,), "on": (True,), "both": (False, True)}[args.express]
-        for mode, n, express in ((m, int(x), e) for m in args.modes.split(",") for x in args.vehicles.split(",")
-                                 for e in expresses):
+        layouts = LAYOUTS if args.layout == "both" else (args.layout,)
+        cases = [(m, int(x), e, lay) for m in args.modes.split(",") for x in args.vehicles.split(",")
+                 for lay in layouts for e in expresses]
+        for mode, n, express, layout in cases:
+            if layout == "processes" and mode != "router":
+                continue                             # a fleet meets at a router (run_case says why)
             res = run_case(mode, n, seconds, Path(tmp), express=express, probe_key=args.probe_key,
-                           record=not args.no_record)
+                           record=not args.no_record, layout=layout, seed=args.seed)
             results["cases"].append(res)
             lat, pl = res["probe"]["latency_ms"], res["publisher_loop"]
             how = " express" if express else ""
-            print(f"{mode:6s} {n:2d} vehicles{how}: {res['published_per_s']:8.0f} "
+            print(f"{mode:6s} {n:2d} vehicles{how}, publishers: {layout:9s}: {res['published_per_s']:8.0f} "
                   f"samples/s published, probe lost {res['probe']['lost']}, latency p50 {lat['p50']:.3f} p99 "
                   f"{lat['p99']:.3f} max {lat['max']:.1f} ms; " + (
                       f"recorder lost {res['recorder']['lost']} of {res['published']} "
