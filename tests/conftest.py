@@ -1,9 +1,48 @@
-"""Shared fixtures: make_sim (an in-process `quadstation sim` with two loopback MAVLink peers), and the compiled
-kernels loaded once before any test."""
+"""Shared fixtures: make_sim (an in-process `quadstation sim` with two loopback MAVLink peers), the compiled
+kernels loaded once before any test, and the `realtime` marker.
+
+`realtime` marks a test that flies against the wall clock (a fixed-rate loop, a simulated vehicle in real time,
+a browser). On a shared VM the host can stop a guest for long enough to fail it whatever the code does: in one
+CI run here the test process stalled over 0.8 s, and the host stole 68 s of CPU time in 40 minutes. Such a test
+runs once more after a failure (pytest-rerunfailures; a failure that repeats fails), with its bounds unchanged,
+and each attempt's report says how much CPU time the host stole meanwhile (/proc/stat), so a rerun can be told
+from a bug."""
+
+import time
 
 import numpy as np
 import pytest
 from sim_peer import make_sim  # noqa: F401
+
+REALTIME_RERUNS = 1
+
+
+def _cpu_times() -> tuple[float, float] | None:
+    """(steal, total) jiffies of all CPUs from /proc/stat, or None where there is none."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    return float(fields[7]), float(sum(fields))
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.get_closest_marker("realtime") is not None and item.get_closest_marker("flaky") is None:
+            item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=1))
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    before = _cpu_times() if item.get_closest_marker("realtime") is not None else None
+    t0 = time.monotonic()
+    yield
+    after = _cpu_times() if before is not None else None
+    if before is not None and after is not None and after[1] > before[1]:
+        steal = 100.0 * (after[0] - before[0]) / (after[1] - before[1])
+        item.add_report_section("call", "host", f"CPU steal during the test: {steal:.1f} % of CPU time over "
+                                               f"{time.monotonic() - t0:.1f} s (/proc/stat)")
 
 
 @pytest.fixture(scope="session", autouse=True)

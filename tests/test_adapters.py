@@ -357,6 +357,7 @@ def fly_hover(make_sim, level: str, hover_s: float = 3.0, controller: str = "hpc
 # stack's own torques were applied, which at that level they are not (the autopilot's attitude loop flies
 # Command.attitude), and hpc-erlsm then oscillates on the ground and in the air (see docs/offboard-loop.md).
 @pytest.mark.parametrize(("level", "controller"), [("torque", "hpc-erlsm"), ("px4-attitude", "erlsm")])
+@pytest.mark.realtime
 def test_hover_at_1m_against_the_sim(make_sim, level, controller):
     rms, worst, stats, flight, srv, adapter = fly_hover(make_sim, level, controller=controller)
     assert rms < 0.02 and worst < 0.05

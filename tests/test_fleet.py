@@ -11,6 +11,7 @@ import time
 from collections import Counter
 
 import numpy as np
+import pytest
 
 from gcs.telemetry.recorder import read_messages
 from gcs.telemetry.schemas import decode
@@ -25,6 +26,7 @@ N = 2
 NAMES = [f"v{i + 1}" for i in range(N)]
 
 
+@pytest.mark.realtime
 def test_up_flies_a_fleet_on_one_recording_and_one_web_view(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
     mcap = tmp_path / "fleet.mcap"

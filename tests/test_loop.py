@@ -20,6 +20,7 @@ import pytest
 from offboard.loop import FixedRateLoop, LoopTick
 
 
+@pytest.mark.realtime
 def test_200hz_for_3s_keeps_rate_and_deadlines():
     seen: list[LoopTick] = []
 

@@ -74,6 +74,7 @@ def test_no_vehicle_is_a_clear_failure_exit_1(capsys):
 
 
 # --- real time, torque level, with a controller switch, a perturbation and zenoh telemetry ------------------------
+@pytest.mark.realtime
 def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
     # scheduled as `quadstation up` and `trial` schedule them by default (SCHED_FIFO, docs/offboard-loop.md):
     # at normal priority on a VM whose idle vCPU wakes up to 1 ms late, this flight went 0.38 m off in x
@@ -149,6 +150,7 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
     assert after.max() <= 3.0 * before.max() + 0.02
 
 
+@pytest.mark.realtime
 def test_real_time_attitude_level_circle(tmp_path):
     sim, port = start_sim(tmp_path)
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", level="attitude", telemetry=False)
@@ -167,6 +169,7 @@ def test_real_time_attitude_level_circle(tmp_path):
     assert np.all(r.rms[3:6] < 0.05), r.rms
 
 
+@pytest.mark.realtime
 def test_pause_resume_and_return_over_zenoh(tmp_path):
     """cmd/mission pause and resume: the vehicle holds where the mission was and then flies the rest of it, the
     status says paused (with the battery); cmd/return: refused on the ground with the reason, in the air the
@@ -240,6 +243,7 @@ def _drop_every_20th_measurement(msg) -> bool:
 
 
 @pytest.mark.parametrize("sync", [True, False], ids=["measurement-sync", "no-sync"])
+@pytest.mark.realtime
 def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
     """5 % of the vehicle's periods lose their measurement on the way (an rx filter on the service's real link):
     those periods find no new state. With measurement sync (the default) the service sends the last setpoint
@@ -269,6 +273,7 @@ def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
 
 
 # --- link loss and service loss -----------------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
     sim, port = start_sim(tmp_path)
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", telemetry=False, link_timeout=1.5)
@@ -296,6 +301,7 @@ def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
     assert lost_after < 4.0
 
 
+@pytest.mark.realtime
 def test_stopping_the_service_makes_the_vehicle_fail_safe(tmp_path):
     gcs = Client()
     sim, port = start_sim(tmp_path, gcs_port=gcs.port, tag="sim-failsafe")
@@ -320,6 +326,7 @@ def test_stopping_the_service_makes_the_vehicle_fail_safe(tmp_path):
     assert text is not None, (tmp_path / "svc.out").read_text()[-2000:]
 
 
+@pytest.mark.realtime
 def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
     sim, port = start_sim(tmp_path, tag="sim-sigterm")
     res = tmp_path / "res.json"
@@ -346,6 +353,7 @@ def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
 
 
 # --- quadstation up --------------------------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
     api, endpoint = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}"
     out_path = tmp_path / "up.out"

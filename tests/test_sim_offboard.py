@@ -167,6 +167,7 @@ def test_lockstep_torque_level_is_deterministic_and_faster_than_real_time(make_s
 
 
 # --- real time: position setpoints, stream rules, failsafe ------------------------------------------------------
+@pytest.mark.realtime
 def test_offboard_needs_a_fresh_valid_stream(make_sim):
     srv, api, gcs = make_sim()
     for _ in range(3):
@@ -192,6 +193,7 @@ def test_offboard_needs_a_fresh_valid_stream(make_sim):
     assert api.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == M.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.realtime
 def test_position_and_velocity_setpoints_then_loss_failsafe(make_sim):
     # COM_OF_LOSS_T 2 s of sim time is 0.8 s of wall time at SPEED 2.5: a stall of the sending test process
     # (a loaded CI machine once stalled it past 0.5 s of sim time) must not fail the vehicle safe mid-test.
@@ -227,6 +229,7 @@ def test_position_and_velocity_setpoints_then_loss_failsafe(make_sim):
     assert api.wait("HEARTBEAT", lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 8) is not None
 
 
+@pytest.mark.realtime
 def test_attitude_and_body_rate_setpoints(make_sim):
     srv, api, gcs = make_sim(speed=SPEED, params={"MIS_TAKEOFF_ALT": 1.0, "COM_OF_LOSS_T": 2.0})
     hover = param(api, "MPC_THR_HOVER")

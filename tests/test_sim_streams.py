@@ -8,6 +8,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_peer import Client
@@ -34,6 +35,7 @@ def times_of(c: Client, kind: str, seconds: float) -> np.ndarray:
     return np.array(out)
 
 
+@pytest.mark.realtime
 def test_default_streams_and_their_contents_at_rest(make_sim):
     srv, api, gcs = make_sim()
     msgs = collect(api, 2.0)
@@ -83,6 +85,7 @@ def test_default_streams_and_their_contents_at_rest(make_sim):
     assert "MISSION_CURRENT" in last and last["MISSION_CURRENT"].total == 0
 
 
+@pytest.mark.realtime
 def test_message_interval_per_link_up_to_the_control_rate(make_sim):
     srv, api, gcs = make_sim()
     assert api.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 5000).result == \
@@ -169,6 +172,7 @@ def test_lockstep_streams_run_on_simulated_time(make_sim):
     assert len(hb) >= 1 and srv.runtimes[0].vehicle.t == t_frozen   # time stands still; the link stays up
 
 
+@pytest.mark.realtime
 def test_telemetry_in_flight(make_sim):
     srv, api, gcs = make_sim(speed=2.5, params={"MIS_TAKEOFF_ALT": 1.0})
     api.drain()

@@ -112,6 +112,7 @@ def sine_expected(frac: float = 0.05) -> np.ndarray:
     return frac * np.asarray(v.input_limits()[1:4]) / np.array([v.ix, v.iy, v.iz])
 
 
+@pytest.mark.realtime
 def test_operator_flies_the_circle_from_the_browser(tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
     api, endpoint, web_port = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}", free_udp_port()
