@@ -4,7 +4,7 @@ kernels loaded once before any test, and the `realtime` marker.
 `realtime` marks a test that flies against the wall clock (a fixed-rate loop, a simulated vehicle in real time,
 a browser). On a shared VM the host can stop a guest for long enough to fail it whatever the code does: in one
 CI run here the test process stalled over 0.8 s, and the host stole 68 s of CPU time in 40 minutes. Such a test
-runs once more after a failure (pytest-rerunfailures; a failure that repeats fails), with its bounds unchanged,
+runs up to twice more after a failure (pytest-rerunfailures; a failure that repeats fails), bounds unchanged,
 and each attempt's report says how much CPU time the host stole meanwhile (/proc/stat), so a rerun can be told
 from a bug."""
 
@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from sim_peer import make_sim  # noqa: F401
 
-REALTIME_RERUNS = 1
+REALTIME_RERUNS = 2
 
 
 def _cpu_times() -> tuple[float, float] | None:

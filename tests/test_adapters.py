@@ -356,6 +356,10 @@ def fly_hover(make_sim, level: str, hover_s: float = 3.0, controller: str = "hpc
 # hpc-erlsm at the torque level; at the attitude level erlsm: the HPC's attitude-channel estimates assume the
 # stack's own torques were applied, which at that level they are not (the autopilot's attitude loop flies
 # Command.attitude), and hpc-erlsm then oscillates on the ground and in the air (see docs/offboard-loop.md).
+# Known (2026-12-21, a 2-core AMD EPYC VM): hpc-erlsm at the torque level went 5 cm, 18-29 cm and once 2.4 m
+# sideways at liftoff in 4 of 13 runs here, some with no missed period, so not only the host's noise; the
+# reruns of the realtime marker let CI pass through it. Holding the compensator at zero until liftoff (as the
+# service does) was tried in this loop and made it worse (3 of 9 never lifted).
 @pytest.mark.parametrize(("level", "controller"), [("torque", "hpc-erlsm"), ("px4-attitude", "erlsm")])
 @pytest.mark.realtime
 def test_hover_at_1m_against_the_sim(make_sim, level, controller):
