@@ -143,6 +143,11 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
     return {"session": session, "pubs": pubs, "loop": loop}
 
 
+def _published(pubs) -> Counter:
+    """Samples put per key (quad/<vehicle>/<topic>), as TelemetryPublisher.published counts them."""
+    return Counter({f"quad/{p.vehicle}/{topic}": n for p in pubs for topic, n in p.published.items() if n})
+
+
 def _loop_summary(stats: dict) -> dict:
     return {"achieved_hz": stats["achieved_hz"], "missed_deadlines": stats["missed_deadlines"],
             "publish_ms_p50": stats["compute_ms"]["total"]["p50"],
@@ -159,11 +164,12 @@ def publisher_child_main(endpoint: str, name: str, express: bool) -> int:
         time.sleep(0.05)
     print("ready", flush=True)
     _, t0, seconds = sys.stdin.readline().split()
+    time.sleep(max(0.0, float(t0) - time.monotonic()))   # `seconds` of publishing from this vehicle's phase on
     cpu0, wall0 = time.process_time(), time.monotonic()
     stats = loop.run(duration=float(seconds), t0=float(t0))
     cpu, wall = time.process_time() - cpu0, time.monotonic() - wall0
     time.sleep(1.0)                                   # the last batches leave before the session closes
-    published = {f"quad/{name}/{topic}": n for topic, n in pub.published.items() if n}
+    published = _published([pub])
     pub.close()
     case["session"].close()
     print(json.dumps({"published": published, "loop": _loop_summary(stats), "wall_s": wall,
@@ -257,11 +263,7 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
             wall = time.monotonic() - wall0
             publisher_cpu = (time.process_time() - self0) / wall
             loop_summary = _loop_summary(stats)
-            published = Counter()
-            for p in case["pubs"]:
-                for topic, n in p.published.items():
-                    if n:
-                        published[f"quad/{p.vehicle}/{topic}"] += n
+            published = _published(case["pubs"])
         elapsed = time.monotonic() - wall0          # the other processes' CPU is over all of it
         cpu = {p.pid: (_cpu_seconds(p.pid) - cpu0[p.pid]) / elapsed for p in procs if p not in children}
         time.sleep(1.0)

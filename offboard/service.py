@@ -63,15 +63,13 @@ from offboard.state_estimate import StateAssembler
 from offboard.telemetry_out import RunningRms, desired_vector, period_payloads, tracking_error
 from offboard.types import Command, State
 from offboard.watchdog import Watchdog, WatchdogConfig
+from sim_bridge.mavlink.offboard import SETPOINT_MESSAGES
 
 log = logging.getLogger("quadstation.offboard")
 
 LEVELS = ("auto", "torque", "attitude", "position")
 SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
-# what the lockstep vehicle advances one period for (sim_bridge/server.py)
-LOCKSTEP_SETPOINTS = frozenset(("SET_ACTUATOR_CONTROL_TARGET", "SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED",
-                                "SET_POSITION_TARGET_GLOBAL_INT"))
 LIFTOFF_HEIGHT = 0.02        # m above it: off the ground (compensators restart, see _liftoff)
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
@@ -576,7 +574,7 @@ class OffboardService:
 
     def _send(self, msgs) -> None:
         for m in msgs:
-            if self.config.lockstep and m.get_type() in LOCKSTEP_SETPOINTS:
+            if self.config.lockstep and m.get_type() in SETPOINT_MESSAGES:   # each advances the vehicle a period
                 with self._lockstep_lock:
                     self._lockstep_outstanding += 1
             self.link.send(m)
