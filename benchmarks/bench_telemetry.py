@@ -2,19 +2,22 @@
 
     uv run python benchmarks/bench_telemetry.py [--seconds 10] [--vehicles 1,10] [--modes peer,router] [--json P]
     uv run python benchmarks/bench_telemetry.py --quick            # 3 s per case
-    options: --layout processes|both (a publisher process per vehicle), --express on|both (zenoh express
-             publishers), --probe-key 'quad/*/state', --no-record
+    options: --layout one,floor,processes|both (floor: pre-encoded samples; processes: a publisher process per
+             vehicle), --express on|both (zenoh express publishers), --probe-key 'quad/*/state', --no-record
 
 Each case runs three processes that meet only over zenoh on loopback (and a fourth, `quadstation router`, in
 router mode):
 - the publisher (this process): N TelemetryPublishers, stepped together by a FixedRateLoop at 200 Hz; each
   period every vehicle publishes what the offboard service publishes per period (state, reference, control,
   compensator with HPC's three loops, errors: payloads built by offboard.telemetry_out.period_payloads from a
-  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). Two layouts:
+  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). Three layouts:
   `--layout one` (the default): all N vehicles in this process, their samples leaving in one burst per period,
   the worst case for latency (one Python process could not keep N x 200 Hz sub-periods, tried);
   `--layout processes` (router mode): each vehicle's publisher in a process of its own with its loop at a random
-  phase of the period, as `quadstation up --vehicles N` runs N services (a fleet meets at a router).
+  phase of the period, as `quadstation up --vehicles N` runs N services (a fleet meets at a router);
+  `--layout floor`: as `one`, but each vehicle's samples pre-encoded once and only their `t` written in at each
+  put (FloorPublisher): no payload built or encoded, no display copy. Beside `one` in the same run it separates
+  what our per-sample work costs from what zenoh and the machine give.
   Each payload's `t` is the publisher's time.monotonic() at the put, so a receiver on the same machine reads the
   latency off it.
 - a probe (this script with --probe): subscribes to `quad/*/*` (every full-rate topic of every vehicle) and
@@ -52,7 +55,8 @@ sys.path.insert(0, str(ROOT))
 
 RATE = 200.0
 LOOP_EVERY = 4                       # the loop topic every 4th period: 50 Hz, as the service
-LAYOUTS = ("one", "processes")       # the vehicles' publishers: all in this process, or one process each
+LAYOUTS = ("one", "floor", "processes")   # the vehicles' publishers: all in this process (floor: pre-encoded), or
+                                         # a process each
 
 
 # ---------------------------------------------------------------------------------------------- the probe
@@ -111,19 +115,71 @@ def _period_messages():
     return st, r, cmd, Xd, E
 
 
-def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = False) -> dict:
-    """A session, a TelemetryPublisher per vehicle name and the 200 Hz loop that publishes them all."""
+class FloorPublisher:
+    """The floor layout's publisher of one vehicle: the same keys, encodings and bytes as a TelemetryPublisher's
+    full-rate samples, pre-encoded once, with only `t` written in at each put; no payload is built or encoded and
+    no display copy is put. What zenoh and the machine give without our code's work per sample."""
+
+    def __init__(self, session, vehicle: str, templates: list[tuple[str, bytes, bytes]], loop_template,
+                 express: bool = False):
+        from gcs.telemetry.schemas import TOPIC_SCHEMAS, key
+
+        self.vehicle = vehicle
+        self.published: dict[str, int] = dict.fromkeys(TOPIC_SCHEMAS, 0)
+        json_ = zenoh.Encoding.APPLICATION_JSON
+        self._pubs = {topic: session.declare_publisher(key(vehicle, topic), express=express,
+                                                       encoding=json_.with_schema(f"{cls.schema}/{cls.version}"))
+                      for topic, cls in TOPIC_SCHEMAS.items()}
+        self.templates, self.loop_template = templates, loop_template
+
+    def put(self, topic: str, head: bytes, tail: bytes) -> None:
+        self._pubs[topic].put(head + repr(time.monotonic()).encode() + tail)
+        self.published[topic] += 1
+
+    def matching(self, topic: str) -> bool:
+        return bool(self._pubs[topic].matching_status.matching)
+
+    def close(self) -> None:
+        for p in self._pubs.values():
+            p.undeclare()
+        self._pubs.clear()
+
+
+def _split_at_t(data: bytes) -> tuple[bytes, bytes]:
+    """An encoded payload whose t is 1.0, cut around that value: (head ending in `"t":`, tail after it)."""
+    head, sep, tail = data.partition(b'"t":1.0,')
+    if not sep:
+        raise ValueError(f"no t of 1.0 in {data[:60]!r}")
+    return head + b'"t":', b"," + tail
+
+
+def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = False, floor: bool = False) -> dict:
+    """A session, a TelemetryPublisher per vehicle name (floor: a FloorPublisher) and the 200 Hz loop that
+    publishes them all."""
     from gcs.telemetry.bus import TelemetryPublisher
-    from gcs.telemetry.schemas import LoopMsg
+    from gcs.telemetry.schemas import LoopMsg, encode
     from gcs.telemetry.session import open_session
     from offboard.loop import FixedRateLoop
     from offboard.telemetry_out import period_payloads
 
     session = open_session("peer", listen=endpoint) if listen else open_session("peer", connect=endpoint)
-    pubs = [TelemetryPublisher(session, name, express=express) for name in names]
     st, r, cmd, Xd, E = _period_messages()
     rms = np.full(6, 1e-3)
     limits: list[str] = []
+    if floor:
+        templates = [(topic, *_split_at_t(encode(payload))) for topic, payload in period_payloads(
+            1.0, st, r, cmd, level="torque", limits=limits, compensator="hpc", Xd=Xd, E=E, rms=rms,
+            mission="circle", in_mission=True)]
+        loop_template = _split_at_t(encode(LoopMsg(t=1.0, period=1.0 / RATE, missed=0, iterations=0)))
+        pubs = [FloorPublisher(session, name, templates, loop_template, express=express) for name in names]
+    else:
+        pubs = [TelemetryPublisher(session, name, express=express) for name in names]
+
+    def publish_floor(pub, k: int) -> None:
+        for topic, head, tail in pub.templates:
+            pub.put(topic, head, tail)
+        if k % LOOP_EVERY == 0:
+            pub.put("loop", *pub.loop_template)
 
     def publish(pub, k: int) -> None:
         t = time.monotonic()
@@ -134,9 +190,11 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
         if k % LOOP_EVERY == 0:
             pub.publish("loop", LoopMsg(t=time.monotonic(), period=1.0 / RATE, missed=0, iterations=k))
 
+    put_period = publish_floor if floor else publish
+
     def step(tick) -> None:
         for pub in pubs:                  # the N vehicles' samples leave in one burst per period (the worst case)
-            publish(pub, tick.k)
+            put_period(pub, tick.k)
         tick.mark("publish")
 
     loop = FixedRateLoop(RATE, step, name="bench-publisher")
@@ -186,7 +244,8 @@ def _cpu_seconds(pid: int) -> float:
 
 def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: bool = False,
              probe_key: str = "quad/*/*", record: bool = True, layout: str = "one", seed: int = 1) -> dict:
-    """One case. layout "one": the N vehicles published by this process, in one burst per period; "processes":
+    """One case. layout "one": the N vehicles published by this process, in one burst per period; "floor": the
+    same, with FloorPublishers (pre-encoded samples: the floor zenoh and the machine give); "processes":
     each vehicle's publisher in a process of its own (publisher_child_main), its loop at a random phase of the
     period (seeded), as `up --vehicles N` runs them (router mode only: a fleet meets at a router)."""
     from gcs.telemetry.recorder import read_messages
@@ -207,8 +266,9 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
                                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
             procs.append(router)
             time.sleep(1.5)
-        if layout == "one":
-            case = publish_case(endpoint, listen=(mode == "peer"), names=names, express=express)
+        if layout != "processes":
+            case = publish_case(endpoint, listen=(mode == "peer"), names=names, express=express,
+                                floor=(layout == "floor"))
         probe_out = workdir / f"probe-{mode}-{vehicles}-{layout}.json"
         probe = subprocess.Popen([sys.executable, __file__, "--probe", endpoint, "--probe-out", str(probe_out),
                                   "--probe-key", probe_key],
@@ -297,7 +357,7 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
         "recorder": None if rec is None else {
             "recorded": sum(recorded.values()), "lost": sum(lost_rec.values()), "lost_by_key": lost_rec,
             "mcap_mb": mcap.stat().st_size / 1e6, "summary": rec_out.strip().splitlines()[-1:]},
-        "cpu_per_wall_s": {"publisher" if layout == "one" else "publishers": publisher_cpu,
+        "cpu_per_wall_s": {"publishers" if layout == "processes" else "publisher": publisher_cpu,
                            "probe": cpu[probe.pid],
                            **({"recorder": cpu[rec.pid]} if rec is not None else {}),
                            **({"router": cpu[procs[0].pid]} if mode == "router" else {})},
@@ -342,6 +402,14 @@ def write_rate(samples: int, workdir: Path) -> dict:
             "vehicles_at_200hz_equivalent": samples / wall / (RATE * len(msgs) + 50.0)}
 
 
+def _layouts(text: str) -> tuple[str, ...]:
+    names = ("one", "processes") if text == "both" else tuple(x.strip() for x in text.split(",") if x.strip())
+    bad = [x for x in names if x not in LAYOUTS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"layouts are {', '.join(LAYOUTS)} (or both = one,processes), got {text!r}")
+    return names
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -353,10 +421,12 @@ def main(argv=None) -> int:
     ap.add_argument("--express", default="off", choices=("off", "on", "both"),
                     help="zenoh express publishers (no batching): off (the service's default), on, or both side by "
                          "side")
-    ap.add_argument("--layout", default="one", choices=(*LAYOUTS, "both"),
-                    help="the vehicles' publishers: one (all in this process, one burst per period: the worst "
-                         "case), processes (a process each at a random phase, as `up --vehicles N` runs them; "
-                         "router mode only), or both side by side")
+    ap.add_argument("--layout", default="one", type=_layouts,
+                    help="the vehicles' publishers, comma-separated: one (all in this process, one burst per "
+                         "period: the worst case), floor (as one, but the samples pre-encoded and only their t "
+                         "written at each put: the floor zenoh and this machine give), processes (a process each "
+                         "at a random phase, as `up --vehicles N` runs them; router mode only); both = "
+                         "one,processes")
     ap.add_argument("--seed", type=int, default=1, help="the random phases of the processes layout")
     ap.add_argument("--json", default=None, metavar="PATH")
     ap.add_argument("--publisher-child", default=None, help=argparse.SUPPRESS)
@@ -375,7 +445,7 @@ def main(argv=None) -> int:
     results = {"machine": {"cpus": os.cpu_count(), "loadavg_before": os.getloadavg()}, "cases": []}
     with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as tmp:
         expresses = {"off": (False,), "on": (True,), "both": (False, True)}[args.express]
-        layouts = LAYOUTS if args.layout == "both" else (args.layout,)
+        layouts = args.layout
         cases = [(m, int(x), e, lay) for m in args.modes.split(",") for x in args.vehicles.split(",")
                  for lay in layouts for e in expresses]
         for mode, n, express, layout in cases:
