@@ -18,8 +18,8 @@ import pytest
 from mcap.reader import make_reader
 
 from gcs.telemetry.bus import TelemetryPublisher
-from gcs.telemetry.recorder import McapRecorder, json_schema, read_messages
-from gcs.telemetry.schemas import SCHEMAS, ErrorsMsg, LoopMsg, StateMsg, decode
+from gcs.telemetry.recorder import McapRecorder, json_schema, read_messages, schema_and_t
+from gcs.telemetry.schemas import SCHEMAS, ErrorsMsg, EventMsg, LoopMsg, StateMsg, StatusMsg, decode, encode
 from gcs.telemetry.session import open_session
 from gcs.tlog import read_tlog
 from sim_bridge.process import free_udp_port, quadstation_command, terminate
@@ -137,6 +137,26 @@ def test_a_recording_killed_mid_flight_reads_to_its_last_complete_chunk(tmp_path
         assert pub_ns == round(p.t * 1e9)
     with pytest.raises(Exception):                          # noqa: B017 - and strictly, the cut is an error
         list(read_messages(path, tolerate_truncation=False))
+
+
+@pytest.mark.parametrize("payload", [
+    StateMsg(t=12.345678901234, X=[0.0] * 6, Xdot=[0.0] * 6), ErrorsMsg(t=0.0, E=[1e-3] * 6),
+    LoopMsg(t=3e-7, period=0.005), StatusMsg(t=1e9), EventMsg(t=7.0, message='a "quoted", comma'),
+    StateMsg(t=float("nan"), X=[0.0] * 6, Xdot=[0.0] * 6)], ids=lambda p: f"{p.schema}-t{p.t}")
+def test_the_recorders_schema_and_t_read_off_the_bytes_equal_the_decoded_ones(payload):
+    data = encode(payload)
+    obj = json.loads(data)
+    assert schema_and_t(data) == (obj["schema"], obj["t"])      # the NaN went out as null: None
+    assert schema_and_t(data)[1] == (None if payload.t != payload.t else payload.t)
+
+
+@pytest.mark.parametrize(("data", "expected"), [
+    (b'{"version":"1.0","schema":"state","t":2.5}', ("state", 2.5)),      # another order: decoded
+    (b'{"schema":"state","version":"1.0","t":"soon","X":[]}', ("state", "soon")),
+    (b'[1, 2]', ("", None)), (b'not json', ("", None)), (b'{"schema":5,"t":1}', ("", 1)),
+    (b'{"schema":"state","version":"1.0","t":1.5}', ("state", 1.5))])      # t last: decoded
+def test_the_recorders_schema_and_t_of_other_bytes(data, expected):
+    assert schema_and_t(data) == expected
 
 
 def test_record_refuses_a_bad_duration(capsys):

@@ -9,9 +9,11 @@ exactly as published), one JSON Schema per payload schema (built from the datacl
 the Unix epoch, this machine's clock); publish_time is the payload's own `t` (the vehicle or sim time, s -> ns),
 or the log time for a payload without one. Foxglove and PlotJuggler open such files as they are.
 
-Samples are queued by zenoh's thread and written by the recorder's own thread, in chunks of CHUNK_BYTES
-(zstd), and the file is flushed after each batch. A chunk is complete on disk once written, so a recording cut
-short (the process killed, the machine off) still reads up to its last complete chunk with a streaming reader
+Samples are queued by zenoh's thread and written by the recorder's own thread every DRAIN_PERIOD, in chunks of
+CHUNK_BYTES (zstd), and the file is flushed after each batch. The writer is not woken per sample: at 10
+vehicles' full rate (10 500 samples/s) a wake-up and a flush per sample cost more CPU than writing the sample.
+A chunk is complete on disk once written, so a recording cut short (the process killed, the machine off) still
+reads up to its last complete chunk with a streaming reader
 (read_messages(..., tolerate_truncation)).
 The decimated display copies (quad/<v>/display/...) are the same samples again and are skipped unless
 with_display=True.
@@ -39,6 +41,7 @@ from gcs.telemetry.schemas import SCHEMAS, TLOG, Payload, parse_key
 from gcs.tlog import TlogWriter
 
 CHUNK_BYTES = 128 * 1024      # of JSON: about 0.4 s of one vehicle's full-rate telemetry
+DRAIN_PERIOD = 0.02           # s between the writer's batches (a chunk holds far more: no loss on a crash)
 QUEUE_LIMIT = 2_000_000       # samples waiting for the writer before new ones are counted as dropped
 LIBRARY = "quadstation recorder"
 
@@ -73,6 +76,36 @@ def json_schema(cls: type[Payload]) -> dict:
             "description": (cls.__doc__ or "").strip(), "type": "object", "properties": props}
 
 
+_HEAD = b'{"schema":"'
+
+
+def schema_and_t(data: bytes) -> tuple[str, object]:
+    """(schema name or "", the top-level t or None) of one payload. The wire form of schemas.encode starts
+    `{"schema":"<name>","version":"<v>","t":<number>,`: read off those bytes when they are exactly so (a
+    fifth of the cost of decoding the whole sample), else from the decoded JSON."""
+    if data.startswith(_HEAD):
+        end = data.find(b'"', len(_HEAD))
+        vers = b'","version":"'
+        if end > 0 and data.startswith(vers, end):
+            vend = data.find(b'"', end + len(vers))
+            if vend > 0 and data.startswith(b',"t":', vend + 1):
+                tstart = vend + 6
+                tend = data.find(b",", tstart)
+                if tend > 0:
+                    try:
+                        return data[len(_HEAD):end].decode(), float(data[tstart:tend])
+                    except (UnicodeDecodeError, ValueError):
+                        pass          # e.g. t is null (a NaN): the slow path says so
+    try:
+        obj = orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return "", None
+    if not isinstance(obj, dict):
+        return "", None
+    schema = obj.get("schema", "")
+    return (schema if isinstance(schema, str) else ""), obj.get("t")
+
+
 class McapRecorder:
     """Records every sample under `key_expr` to `path` until close(); counts per key in `counts`."""
 
@@ -95,7 +128,6 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._q: deque = deque()
-        self._ready = threading.Event()
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
@@ -116,18 +148,14 @@ class McapRecorder:
         if len(self._q) >= QUEUE_LIMIT:
             self.dropped += 1
             return False
-        self._q.append((key, data, log_ns))
-        self._ready.set()
+        self._q.append((key, data, log_ns))     # deque.append is atomic: no lock, no wake-up of the writer
         return True
 
     # --- the writer's thread ------------------------------------------------------------------------------------
     def _run(self) -> None:
-        while True:
-            self._ready.wait(0.1)
-            self._ready.clear()
+        while not self._stop.wait(DRAIN_PERIOD):
             self._drain()
-            if self._stop.is_set() and not self._q:
-                return
+        self._drain()                           # what came before close() stopped the subscriber
 
     def _drain(self) -> None:
         q = self._q
@@ -164,17 +192,12 @@ class McapRecorder:
         return ch
 
     def _write(self, key: str, data: bytes, log_ns: int) -> None:
-        try:
-            obj = orjson.loads(data)
-        except orjson.JSONDecodeError:
-            obj = None
-        schema = obj.get("schema", "") if isinstance(obj, dict) else ""
+        schema, t = schema_and_t(data)
         if not schema:
             try:
                 schema = parse_key(key)[2]
             except ValueError:
                 schema = "unknown"
-        t = obj.get("t") if isinstance(obj, dict) else None
         pub_ns = int(round(t * 1e9)) if isinstance(t, int | float) and math.isfinite(t) and t >= 0 else log_ns
         ch = self._channel(key, schema)
         n = self.counts.get(key, 0)
@@ -206,10 +229,9 @@ class McapRecorder:
         except zenoh.ZError:
             pass
         self._stop.set()
-        self._ready.set()
         self._thread.join(30.0)
+        self._drain()                           # whatever the writer had no time for (it takes the lock itself)
         with self._lock:
-            self._drain()
             self._writer.finish()
         self._file.close()
         for w in self.tlogs.values():
