@@ -2,22 +2,25 @@
 
     uv run python benchmarks/bench_telemetry.py [--seconds 10] [--vehicles 1,10] [--modes peer,router] [--json P]
     uv run python benchmarks/bench_telemetry.py --quick            # 3 s per case
-    options: --layout one,floor,processes|both (floor: pre-encoded samples; processes: a publisher process per
-             vehicle), --express on|both (zenoh express publishers), --probe-key 'quad/*/state', --no-record
+    options: --layout one,floor,bundled,processes|both (floor: pre-encoded samples; bundled: a vehicle's period
+             in one sample; processes: a publisher process per vehicle), --express on|both (zenoh express
+             publishers), --probe-key 'quad/*/state', --no-record
 
 Each case runs three processes that meet only over zenoh on loopback (and a fourth, `quadstation router`, in
 router mode):
 - the publisher (this process): N TelemetryPublishers, stepped together by a FixedRateLoop at 200 Hz; each
   period every vehicle publishes what the offboard service publishes per period (state, reference, control,
   compensator with HPC's three loops, errors: payloads built by offboard.telemetry_out.period_payloads from a
-  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). Three layouts:
+  real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). The layouts:
   `--layout one` (the default): all N vehicles in this process, their samples leaving in one burst per period,
   the worst case for latency (one Python process could not keep N x 200 Hz sub-periods, tried);
   `--layout processes` (router mode): each vehicle's publisher in a process of its own with its loop at a random
   phase of the period, as `quadstation up --vehicles N` runs N services (a fleet meets at a router);
   `--layout floor`: as `one`, but each vehicle's samples pre-encoded once and only their `t` written in at each
   put (FloorPublisher): no payload built or encoded, no display copy. Beside `one` in the same run it separates
-  what our per-sample work costs from what zenoh and the machine give.
+  what our per-sample work costs from what zenoh and the machine give. `--layout bundled`: the floor's bytes,
+  but each vehicle's period in one sample on quad/<vehicle>/period (so 200 samples/s per vehicle, not 1050):
+  what a key-space change to one put per vehicle-period would give. Not what the service does.
   Each payload's `t` is the publisher's time.monotonic() at the put, so a receiver on the same machine reads the
   latency off it.
 - a probe (this script with --probe): subscribes to `quad/*/*` (every full-rate topic of every vehicle) and
@@ -55,8 +58,8 @@ sys.path.insert(0, str(ROOT))
 
 RATE = 200.0
 LOOP_EVERY = 4                       # the loop topic every 4th period: 50 Hz, as the service
-LAYOUTS = ("one", "floor", "processes")   # the vehicles' publishers: all in this process (floor: pre-encoded), or
-                                         # a process each
+LAYOUTS = ("one", "floor", "bundled", "processes")   # the vehicles' publishers: all in this process (floor,
+                                                    # bundled: pre-encoded), or a process each
 
 
 # ---------------------------------------------------------------------------------------------- the probe
@@ -116,28 +119,44 @@ def _period_messages():
 
 
 class FloorPublisher:
-    """The floor layout's publisher of one vehicle: the same keys, encodings and bytes as a TelemetryPublisher's
-    full-rate samples, pre-encoded once, with only `t` written in at each put; no payload is built or encoded and
-    no display copy is put. What zenoh and the machine give without our code's work per sample."""
+    """The floor layouts' publisher of one vehicle. floor: the same keys, encodings and bytes as a
+    TelemetryPublisher's full-rate samples, pre-encoded once, with only `t` written in at each put; no payload is
+    built or encoded and no display copy is put: what zenoh and the machine give without our code's work per
+    sample. bundled: the same bytes, but a vehicle's whole period in one sample on quad/<vehicle>/period
+    ({"t": .., "samples": [state, reference, ...]}): what one put per vehicle-period would give (a key-space
+    change, not what the service does)."""
 
     def __init__(self, session, vehicle: str, templates: list[tuple[str, bytes, bytes]], loop_template,
-                 express: bool = False):
+                 express: bool = False, bundled: bool = False):
         from gcs.telemetry.schemas import TOPIC_SCHEMAS, key
 
-        self.vehicle = vehicle
-        self.published: dict[str, int] = dict.fromkeys(TOPIC_SCHEMAS, 0)
-        json_ = zenoh.Encoding.APPLICATION_JSON
-        self._pubs = {topic: session.declare_publisher(key(vehicle, topic), express=express,
-                                                       encoding=json_.with_schema(f"{cls.schema}/{cls.version}"))
-                      for topic, cls in TOPIC_SCHEMAS.items()}
+        self.vehicle, self.bundled = vehicle, bundled
         self.templates, self.loop_template = templates, loop_template
+        json_ = zenoh.Encoding.APPLICATION_JSON
+        if bundled:
+            self.published: dict[str, int] = {"period": 0}
+            self._pubs = {"period": session.declare_publisher(f"quad/{vehicle}/period", express=express,
+                                                              encoding=json_)}
+        else:
+            self.published = dict.fromkeys(TOPIC_SCHEMAS, 0)
+            self._pubs = {topic: session.declare_publisher(key(vehicle, topic), express=express,
+                                                           encoding=json_.with_schema(f"{cls.schema}/{cls.version}"))
+                          for topic, cls in TOPIC_SCHEMAS.items()}
 
-    def put(self, topic: str, head: bytes, tail: bytes) -> None:
-        self._pubs[topic].put(head + repr(time.monotonic()).encode() + tail)
-        self.published[topic] += 1
+    def put_period(self, k: int) -> None:
+        parts = [*self.templates, ("loop", *self.loop_template)] if k % LOOP_EVERY == 0 else self.templates
+        if self.bundled:
+            t = repr(time.monotonic()).encode()
+            self._pubs["period"].put(b'{"t":' + t + b',"samples":[' + b",".join(h + t + tl for _, h, tl in parts)
+                                     + b"]}")
+            self.published["period"] += 1
+            return
+        for topic, head, tail in parts:
+            self._pubs[topic].put(head + repr(time.monotonic()).encode() + tail)
+            self.published[topic] += 1
 
     def matching(self, topic: str) -> bool:
-        return bool(self._pubs[topic].matching_status.matching)
+        return bool(self._pubs["period" if self.bundled else topic].matching_status.matching)
 
     def close(self) -> None:
         for p in self._pubs.values():
@@ -153,9 +172,10 @@ def _split_at_t(data: bytes) -> tuple[bytes, bytes]:
     return head + b'"t":', b"," + tail
 
 
-def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = False, floor: bool = False) -> dict:
-    """A session, a TelemetryPublisher per vehicle name (floor: a FloorPublisher) and the 200 Hz loop that
-    publishes them all."""
+def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = False,
+                 floor: str | None = None) -> dict:
+    """A session, a TelemetryPublisher per vehicle name (floor "floor" or "bundled": a FloorPublisher) and the
+    200 Hz loop that publishes them all."""
     from gcs.telemetry.bus import TelemetryPublisher
     from gcs.telemetry.schemas import LoopMsg, encode
     from gcs.telemetry.session import open_session
@@ -171,15 +191,10 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
             1.0, st, r, cmd, level="torque", limits=limits, compensator="hpc", Xd=Xd, E=E, rms=rms,
             mission="circle", in_mission=True)]
         loop_template = _split_at_t(encode(LoopMsg(t=1.0, period=1.0 / RATE, missed=0, iterations=0)))
-        pubs = [FloorPublisher(session, name, templates, loop_template, express=express) for name in names]
+        pubs = [FloorPublisher(session, name, templates, loop_template, express=express,
+                               bundled=(floor == "bundled")) for name in names]
     else:
         pubs = [TelemetryPublisher(session, name, express=express) for name in names]
-
-    def publish_floor(pub, k: int) -> None:
-        for topic, head, tail in pub.templates:
-            pub.put(topic, head, tail)
-        if k % LOOP_EVERY == 0:
-            pub.put("loop", *pub.loop_template)
 
     def publish(pub, k: int) -> None:
         t = time.monotonic()
@@ -190,7 +205,11 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
         if k % LOOP_EVERY == 0:
             pub.publish("loop", LoopMsg(t=time.monotonic(), period=1.0 / RATE, missed=0, iterations=k))
 
-    put_period = publish_floor if floor else publish
+    def put_period(pub, k: int) -> None:
+        if floor:
+            pub.put_period(k)
+        else:
+            publish(pub, k)
 
     def step(tick) -> None:
         for pub in pubs:                  # the N vehicles' samples leave in one burst per period (the worst case)
@@ -245,7 +264,8 @@ def _cpu_seconds(pid: int) -> float:
 def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: bool = False,
              probe_key: str = "quad/*/*", record: bool = True, layout: str = "one", seed: int = 1) -> dict:
     """One case. layout "one": the N vehicles published by this process, in one burst per period; "floor": the
-    same, with FloorPublishers (pre-encoded samples: the floor zenoh and the machine give); "processes":
+    same, with FloorPublishers (pre-encoded samples: the floor zenoh and the machine give); "bundled": the floor's
+    bytes, a vehicle's period in one sample; "processes":
     each vehicle's publisher in a process of its own (publisher_child_main), its loop at a random phase of the
     period (seeded), as `up --vehicles N` runs them (router mode only: a fleet meets at a router)."""
     from gcs.telemetry.recorder import read_messages
@@ -268,7 +288,7 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
             time.sleep(1.5)
         if layout != "processes":
             case = publish_case(endpoint, listen=(mode == "peer"), names=names, express=express,
-                                floor=(layout == "floor"))
+                                floor=layout if layout in ("floor", "bundled") else None)
         probe_out = workdir / f"probe-{mode}-{vehicles}-{layout}.json"
         probe = subprocess.Popen([sys.executable, __file__, "--probe", endpoint, "--probe-out", str(probe_out),
                                   "--probe-key", probe_key],
@@ -424,7 +444,9 @@ def main(argv=None) -> int:
     ap.add_argument("--layout", default="one", type=_layouts,
                     help="the vehicles' publishers, comma-separated: one (all in this process, one burst per "
                          "period: the worst case), floor (as one, but the samples pre-encoded and only their t "
-                         "written at each put: the floor zenoh and this machine give), processes (a process each "
+                         "written at each put: the floor zenoh and this machine give), bundled (the floor's bytes, "
+                         "a vehicle's period in one sample: what one put per vehicle-period would give), "
+                         "processes (a process each "
                          "at a random phase, as `up --vehicles N` runs them; router mode only); both = "
                          "one,processes")
     ap.add_argument("--seed", type=int, default=1, help="the random phases of the processes layout")
