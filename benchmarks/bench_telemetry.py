@@ -261,13 +261,82 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+class InProcessPublishers:
+    """Layouts one, floor and bundled: the N vehicles' publishers in this process, stepped by one loop. Opened at
+    once (in peer mode the others join this session)."""
+
+    def __init__(self, endpoint: str, listen: bool, names: list[str], express: bool, layout: str):
+        self.case = publish_case(endpoint, listen=listen, names=names, express=express,
+                                 floor=layout if layout in ("floor", "bundled") else None)
+
+    def wait_ready(self) -> None:
+        end = time.monotonic() + 15.0
+        while time.monotonic() < end and not all(p.matching("state") for p in self.case["pubs"]):
+            time.sleep(0.05)
+
+    def run(self, seconds: float) -> dict:
+        cpu0, wall0 = time.process_time(), time.monotonic()
+        stats = self.case["loop"].run(duration=seconds)
+        wall = time.monotonic() - wall0
+        return {"wall": wall, "loop": _loop_summary(stats), "cpu_per_wall_s": (time.process_time() - cpu0) / wall,
+                "published": _published(self.case["pubs"])}
+
+    def close(self) -> None:
+        for p in self.case["pubs"]:
+            p.close()
+        self.case["session"].close()
+
+
+class ProcessPublishers:
+    """Layout processes: each vehicle's publisher in a process of its own (publisher_child_main), its loop at a
+    seeded random phase of the period, as `up --vehicles N` runs them. Started by wait_ready, once the
+    subscribers are there."""
+
+    def __init__(self, endpoint: str, names: list[str], express: bool, seed: int):
+        self.endpoint, self.names, self.express, self.seed = endpoint, names, express, seed
+        self.children: list[subprocess.Popen] = []
+
+    def wait_ready(self) -> None:
+        for name in self.names:
+            self.children.append(subprocess.Popen(
+                [sys.executable, __file__, "--publisher-child", self.endpoint, "--child-name", name,
+                 *(["--express", "on"] if self.express else [])],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT))
+        for c in self.children:
+            assert c.stdout.readline().strip() == "ready"
+
+    def run(self, seconds: float) -> dict:
+        rng = np.random.default_rng(self.seed)
+        go = time.monotonic() + 0.2
+        for c in self.children:                       # each vehicle's loop at its own phase of the period
+            c.stdin.write(f"go {go + rng.uniform(0.0, 1.0 / RATE):.9f} {seconds}\n")
+            c.stdin.flush()
+        reports = [json.loads(c.stdout.readline()) for c in self.children]
+        for c in self.children:
+            c.wait(30)
+        loops = [r["loop"] for r in reports]
+        published = Counter()
+        for r in reports:
+            published.update(r["published"])
+        return {"wall": max(r["wall_s"] for r in reports),       # the loops' own run time (the rates are over it)
+                "loop": {"achieved_hz": min(x["achieved_hz"] for x in loops),
+                         "missed_deadlines": sum(x["missed_deadlines"] for x in loops),
+                         "publish_ms_p50": float(np.median([x["publish_ms_p50"] for x in loops])),
+                         "publish_ms_p99": max(x["publish_ms_p99"] for x in loops)},
+                "cpu_per_wall_s": sum(r["cpu_per_wall_s"] for r in reports), "published": published}
+
+    def close(self) -> None:
+        from sim_bridge.process import terminate
+
+        for c in self.children:
+            if c.poll() is None:
+                terminate(c)
+
+
 def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: bool = False,
              probe_key: str = "quad/*/*", record: bool = True, layout: str = "one", seed: int = 1) -> dict:
-    """One case. layout "one": the N vehicles published by this process, in one burst per period; "floor": the
-    same, with FloorPublishers (pre-encoded samples: the floor zenoh and the machine give); "bundled": the floor's
-    bytes, a vehicle's period in one sample; "processes":
-    each vehicle's publisher in a process of its own (publisher_child_main), its loop at a random phase of the
-    period (seeded), as `up --vehicles N` runs them (router mode only: a fleet meets at a router)."""
+    """One case: the router (router mode), the publishers of `layout` (InProcessPublishers or
+    ProcessPublishers; processes in router mode only: a fleet meets at a router), the probe and the recorder."""
     from gcs.telemetry.recorder import read_messages
     from sim_bridge.process import free_udp_port, quadstation_command, terminate
 
@@ -278,17 +347,16 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
     port = free_udp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     names = [f"b{i + 1}" for i in range(vehicles)]
-    procs, children = [], []
-    case = None
+    procs = []
+    publishers = None
     try:
         if mode == "router":
             router = subprocess.Popen([*quadstation_command(), "router", "--listen", endpoint],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
             procs.append(router)
             time.sleep(1.5)
-        if layout != "processes":
-            case = publish_case(endpoint, listen=(mode == "peer"), names=names, express=express,
-                                floor=layout if layout in ("floor", "bundled") else None)
+        publishers = (ProcessPublishers(endpoint, names, express, seed) if layout == "processes" else
+                      InProcessPublishers(endpoint, mode == "peer", names, express, layout))
         probe_out = workdir / f"probe-{mode}-{vehicles}-{layout}.json"
         probe = subprocess.Popen([sys.executable, __file__, "--probe", endpoint, "--probe-out", str(probe_out),
                                   "--probe-key", probe_key],
@@ -302,50 +370,14 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
             procs.append(rec)
             assert rec.stdout.readline().startswith("recording")
         assert probe.stdout.readline().strip() == "ready"
-        if layout == "processes":
-            for name in names:
-                children.append(subprocess.Popen(
-                    [sys.executable, __file__, "--publisher-child", endpoint, "--child-name", name,
-                     *(["--express", "on"] if express else [])],
-                    stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=ROOT))
-            procs.extend(children)
-            for c in children:
-                assert c.stdout.readline().strip() == "ready"
-        else:
-            end = time.monotonic() + 15.0
-            while time.monotonic() < end and not all(p.matching("state") for p in case["pubs"]):
-                time.sleep(0.05)
+        publishers.wait_ready()
         time.sleep(1.5)                                  # both subscribers routed to every publisher
         cpu0 = {p.pid: _cpu_seconds(p.pid) for p in procs}
-        self0 = time.process_time()
         wall0 = time.monotonic()
-        if layout == "processes":
-            rng = np.random.default_rng(seed)
-            go = time.monotonic() + 0.2
-            for c in children:                        # each vehicle's loop at its own phase of the period
-                c.stdin.write(f"go {go + rng.uniform(0.0, 1.0 / RATE):.9f} {seconds}\n")
-                c.stdin.flush()
-            reports = [json.loads(c.stdout.readline()) for c in children]
-            wall = max(r["wall_s"] for r in reports)  # the loops' own run time (the rates are over it)
-            for c in children:
-                c.wait(30)
-            loops = [r["loop"] for r in reports]
-            loop_summary = {"achieved_hz": min(x["achieved_hz"] for x in loops),
-                            "missed_deadlines": sum(x["missed_deadlines"] for x in loops),
-                            "publish_ms_p50": float(np.median([x["publish_ms_p50"] for x in loops])),
-                            "publish_ms_p99": max(x["publish_ms_p99"] for x in loops)}
-            publisher_cpu = sum(r["cpu_per_wall_s"] for r in reports)
-            published = Counter()
-            for r in reports:
-                published.update(r["published"])
-        else:
-            stats = case["loop"].run(duration=seconds)
-            wall = time.monotonic() - wall0
-            publisher_cpu = (time.process_time() - self0) / wall
-            loop_summary = _loop_summary(stats)
-            published = _published(case["pubs"])
+        ran = publishers.run(seconds)
+        wall, published = ran["wall"], ran["published"]
         elapsed = time.monotonic() - wall0          # the other processes' CPU is over all of it
-        cpu = {p.pid: (_cpu_seconds(p.pid) - cpu0[p.pid]) / elapsed for p in procs if p not in children}
+        cpu = {p.pid: (_cpu_seconds(p.pid) - cpu0[p.pid]) / elapsed for p in procs}
         time.sleep(1.0)
         probe.stdin.close()
         probe.wait(60)
@@ -356,10 +388,8 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
         recorded = Counter(k for k, *_ in read_messages(mcap)) if rec is not None else Counter()
         got = json.loads(probe_out.read_text())
     finally:
-        if case is not None:
-            for p in case["pubs"]:
-                p.close()
-            case["session"].close()
+        if publishers is not None:
+            publishers.close()
         for p in procs:
             if p.poll() is None:
                 terminate(p)
@@ -371,13 +401,13 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
     return {
         "mode": mode, "vehicles": vehicles, "layout": layout, "express": express, "seconds": round(wall, 3),
         "published": n_pub, "published_per_s": n_pub / wall,
-        "publisher_loop": loop_summary,
+        "publisher_loop": ran["loop"],
         "probe": {"key": probe_key, "received": got["received"], "lost": sum(lost_probe.values()),
                   "latency_ms": got["latency_ms"]},
         "recorder": None if rec is None else {
             "recorded": sum(recorded.values()), "lost": sum(lost_rec.values()), "lost_by_key": lost_rec,
             "mcap_mb": mcap.stat().st_size / 1e6, "summary": rec_out.strip().splitlines()[-1:]},
-        "cpu_per_wall_s": {"publishers" if layout == "processes" else "publisher": publisher_cpu,
+        "cpu_per_wall_s": {"publishers" if layout == "processes" else "publisher": ran["cpu_per_wall_s"],
                            "probe": cpu[probe.pid],
                            **({"recorder": cpu[rec.pid]} if rec is not None else {}),
                            **({"router": cpu[procs[0].pid]} if mode == "router" else {})},
