@@ -337,6 +337,7 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
              probe_key: str = "quad/*/*", record: bool = True, layout: str = "one", seed: int = 1) -> dict:
     """One case: the router (router mode), the publishers of `layout` (InProcessPublishers or
     ProcessPublishers; processes in router mode only: a fleet meets at a router), the probe and the recorder."""
+    from gcs.realtime import cpu_times, steal_percent
     from gcs.telemetry.recorder import read_messages
     from sim_bridge.process import free_udp_port, quadstation_command, terminate
 
@@ -373,10 +374,11 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
         publishers.wait_ready()
         time.sleep(1.5)                                  # both subscribers routed to every publisher
         cpu0 = {p.pid: _cpu_seconds(p.pid) for p in procs}
-        wall0 = time.monotonic()
+        wall0, host0 = time.monotonic(), cpu_times()
         ran = publishers.run(seconds)
         wall, published = ran["wall"], ran["published"]
         elapsed = time.monotonic() - wall0          # the other processes' CPU is over all of it
+        steal = steal_percent(host0, cpu_times())
         cpu = {p.pid: (_cpu_seconds(p.pid) - cpu0[p.pid]) / elapsed for p in procs}
         time.sleep(1.0)
         probe.stdin.close()
@@ -401,7 +403,7 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
     return {
         "mode": mode, "vehicles": vehicles, "layout": layout, "express": express, "seconds": round(wall, 3),
         "published": n_pub, "published_per_s": n_pub / wall,
-        "publisher_loop": ran["loop"],
+        "publisher_loop": ran["loop"], "host_steal_percent": steal,
         "probe": {"key": probe_key, "received": got["received"], "lost": sum(lost_probe.values()),
                   "latency_ms": got["latency_ms"]},
         "recorder": None if rec is None else {
@@ -515,7 +517,9 @@ def main(argv=None) -> int:
                       f"({res['recorder']['mcap_mb']:.1f} MB MCAP); " if res["recorder"] else "no recorder; ")
                   + f"publisher "
                   f"{pl['achieved_hz']:.1f} Hz, {pl['missed_deadlines']} missed; CPU/wall "
-                  + ", ".join(f"{k} {v:.2f}" for k, v in res["cpu_per_wall_s"].items()), flush=True)
+                  + ", ".join(f"{k} {v:.2f}" for k, v in res["cpu_per_wall_s"].items())
+                  + ("" if res["host_steal_percent"] is None else f"; host stole {res['host_steal_percent']:.1f} %"),
+                  flush=True)
         wr = write_rate(write_samples, Path(tmp))
         results["write_rate"] = wr
         print(f"recorder alone: {wr['samples_per_s']:.0f} samples/s ({wr['json_mb_per_s']:.1f} MB/s of JSON, "

@@ -68,3 +68,24 @@ def current_policy() -> tuple[str, int]:
     policy = os.sched_getscheduler(0)
     names = {os.SCHED_OTHER: "SCHED_OTHER", os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}
     return names.get(policy, str(policy)), os.sched_getparam(0).sched_priority
+
+
+def cpu_times() -> tuple[float, float] | None:
+    """(steal, total) jiffies of all CPUs since boot from /proc/stat, or None where there is none. Steal is the
+    time a virtual machine's host ran something else while this guest had work: real-time figures taken on a
+    shared VM mean little without it."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    if len(fields) < 8:
+        return None
+    return float(fields[7]), float(sum(fields))
+
+
+def steal_percent(before: tuple[float, float] | None, after: tuple[float, float] | None) -> float | None:
+    """The share (%) of CPU time the host stole between two cpu_times() readings; None if either is missing."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return 100.0 * (after[0] - before[0]) / (after[1] - before[1])

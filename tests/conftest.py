@@ -14,17 +14,9 @@ import numpy as np
 import pytest
 from sim_peer import make_sim  # noqa: F401
 
+from gcs.realtime import cpu_times, steal_percent
+
 REALTIME_RERUNS = 2
-
-
-def _cpu_times() -> tuple[float, float] | None:
-    """(steal, total) jiffies of all CPUs from /proc/stat, or None where there is none."""
-    try:
-        with open("/proc/stat") as f:
-            fields = [int(v) for v in f.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return None
-    return float(fields[7]), float(sum(fields))
 
 
 def pytest_collection_modifyitems(config, items):
@@ -35,12 +27,11 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item):
-    before = _cpu_times() if item.get_closest_marker("realtime") is not None else None
+    before = cpu_times() if item.get_closest_marker("realtime") is not None else None
     t0 = time.monotonic()
     yield
-    after = _cpu_times() if before is not None else None
-    if before is not None and after is not None and after[1] > before[1]:
-        steal = 100.0 * (after[0] - before[0]) / (after[1] - before[1])
+    steal = steal_percent(before, cpu_times() if before is not None else None)
+    if steal is not None:
         item.add_report_section("call", "host", f"CPU steal during the test: {steal:.1f} % of CPU time over "
                                                f"{time.monotonic() - t0:.1f} s (/proc/stat)")
 

@@ -11,10 +11,11 @@ import resource
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 
-from gcs.realtime import check_priority, current_policy, request_realtime
+from gcs.realtime import check_priority, cpu_times, current_policy, request_realtime, steal_percent
 from offboard.loop import FixedRateLoop
 from sim_bridge.process import ROOT, free_udp_port, quadstation_command
 
@@ -102,3 +103,18 @@ def test_bad_priorities_on_the_command_line_exit_2_with_the_reason():
     out = subprocess.run([*quadstation_command(), "offboard", "--realtime-priority", "fast"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--realtime-priority" in out.stderr
+
+
+def test_host_steal_is_read_from_proc_stat_and_its_share_bounded():
+    before = cpu_times()
+    assert before is not None, "Linux has /proc/stat"
+    t_end = time.monotonic() + 0.3
+    while time.monotonic() < t_end:          # bounded: some CPU time passes between the readings
+        pass
+    after = cpu_times()
+    assert after[1] > before[1] and after[0] >= before[0]
+    share = steal_percent(before, after)
+    assert 0.0 <= share <= 100.0
+    assert steal_percent(before, None) is None
+    assert steal_percent(after, before) is None     # not forwards in time: no share
+    assert steal_percent((10.0, 100.0), (15.0, 200.0)) == pytest.approx(5.0)
