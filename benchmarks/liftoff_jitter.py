@@ -41,6 +41,7 @@ from sim_bridge.vehicle import SimVehicle
 T = 5.0            # ms
 PHASE = 1.0        # ms after the telemetry (fly_hover's PHASE)
 TEL = 0.15         # ms from the vehicle's tick to the telemetry's arrival
+N_DRAWS = 4000     # periods of timing drawn per seed (20 s)
 _ENC = M.MAVLink(None, 1, 1)
 _DEC = M.MAVLink(None)
 
@@ -66,12 +67,14 @@ def lateness(rng, n, p, mean, cap):
 
 def fly(seed: int, *, p_sim=0.05, p_loop=0.05, mean=2.0, cap=12.0, c_mean=0.6, c_jit=0.3, base_sim=0.0,
         base_loop=0.0, hover_s=3.0, options=None, pre_s=0.5, mode_delay=(2, 8), controller="hpc-erlsm",
-        stack=None, inject=(), trace=None):
+        stack=None, inject=(), trace=None, sim_params=None):
     """One takeoff and hover; returns the fly_hover figures and some of the liftoff's."""
     rng = np.random.default_rng(seed)
     vehicle = rolling_spider()
     v = SimVehicle(vehicle, sysid=1)
     v.settings.set("COM_DISARM_PRFLT", -1.0)
+    for name, value in (sim_params or {}).items():      # e.g. {"SIM_SINE_FRAC": 0.05}: the thesis sine
+        v.settings.set(name, value)
     tel = Telemetry(v, Identity(1, 1, "bytewise"))
     s = v.settings
     limits = (s.thr_max_n, s.tq_max_x, s.tq_max_y, s.tq_max_z)
@@ -82,13 +85,15 @@ def fly(seed: int, *, p_sim=0.05, p_loop=0.05, mean=2.0, cap=12.0, c_mean=0.6, c
     sa = StateAssembler(system=None)
     total_s = pre_s + 0.1 + 2.5 + hover_s
     n = int(total_s / (T * 1e-3)) + 5
-    l_sim = lateness(rng, n, p_sim, mean, cap) + base_sim * rng.random(n)
-    j_loop = lateness(rng, n, p_loop, mean, cap) + base_loop * rng.random(n)
-    comp = c_mean + c_jit * rng.random(n)
+    # the draws do not depend on the flight's length (a shorter hover flies the same takeoff)
+    md = int(rng.integers(mode_delay[0], mode_delay[1] + 1))
+    nd = max(n, N_DRAWS)
+    l_sim = (lateness(rng, nd, p_sim, mean, cap) + base_sim * rng.random(nd))[:n]
+    j_loop = (lateness(rng, nd, p_loop, mean, cap) + base_loop * rng.random(nd))[:n]
+    comp = (c_mean + c_jit * rng.random(nd))[:n]
     arm_k = int(pre_s / (T * 1e-3))
     for which, k_rel, ms in inject:          # deterministic extra lateness at flight period k_rel
         (l_sim if which == "sim" else j_loop)[arm_k + 1 + k_rel] += ms
-    md = int(rng.integers(mode_delay[0], mode_delay[1] + 1))
     # vehicle tick times (catch-up: back to back, 0.05 ms apart)
     S = np.empty(n)
     prev = -math.inf

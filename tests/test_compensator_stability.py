@@ -146,13 +146,18 @@ def test_without_compensation_the_same_flight_does_not_track():
     assert not _tracks(_fly("erlsm"))
 
 
+# one printed choice at a time on the sound form as the analysis has it: without the flown form's filter_hz
+# (the 10 Hz filter moves some of these poles inside the unit circle: test_flown_filter_default)
+NF = {"filter_hz": None}
+
+
 @pytest.mark.parametrize("name, kw", [
     ("hpc-erlsm", {"form": "printed"}),
-    ("hpc-erlsm", {"fb_delay": "delayed", "smpc": "integral"}),    # |z| = 1.03
-    ("hpc-erlsm", {"fb_delay": "delayed", "smpc": "printed"}),     # |z| = 1.35
-    ("hpc-erlsm", {"fb_delay": "delayed", "smpc": "off"}),         # |z| = 1.03
-    ("hpc-erlsm", {"acceleration": "printed"}),                    # |z| = 1.5 with the sound loops
-    ("hpc-erlsm", {"inputs": "commanded"}),                        # x, y through the attitude lag
+    ("hpc-erlsm", {"fb_delay": "delayed", "smpc": "integral", **NF}),    # |z| = 1.03
+    ("hpc-erlsm", {"fb_delay": "delayed", "smpc": "printed", **NF}),     # |z| = 1.35
+    ("hpc-erlsm", {"fb_delay": "delayed", "smpc": "off", **NF}),         # |z| = 1.03
+    ("hpc-erlsm", {"acceleration": "printed", **NF}),                    # |z| = 1.5 with the sound loops
+    ("hpc-erlsm", {"inputs": "commanded", **NF}),                        # x, y through the attitude lag
     ("tluc-erlsm", {"form": "printed"}),
     ("tluc-erlsm", {"acceleration": "printed"}),                   # |z| = 1.92
     ("tluc-erlsm", {"inputs": "commanded"}),                       # |z| = 1.43 on x, y

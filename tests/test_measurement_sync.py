@@ -24,13 +24,14 @@ from sim_bridge.plant import TruthPlant
 RATE = 0.1          # a tenth of the periods disturbed: a loaded machine was measured at 1-2 %
 
 
-def _fly(kind: str, corrected: bool, seed: int, stack: str = "hpc-erlsm", duration: float = 10.0):
+def _fly(kind: str, corrected: bool, seed: int, stack: str = "hpc-erlsm", duration: float = 10.0, **options):
     """The circle with `kind` ("late": the setpoint of a disturbed period is applied a period late; "missed":
     a disturbed period sees no new measurement). corrected: what the service does (applied_input for a late
     setpoint; for a missed measurement, no law step, the last setpoint held, the next step stamped with its
-    measurement's time). Returns the position RMS (m), or None if the flight left 50 m."""
+    measurement's time). options: the stack's (e.g. filter_hz). Returns the position RMS (m), or None if the
+    flight left 50 m."""
     vehicle = load_vehicle("rolling-spider")
-    ctrl, ref = make_controller(stack, vehicle), make_reference("circle")
+    ctrl, ref = make_controller(stack, vehicle, **options), make_reference("circle")
     plant = TruthPlant(vehicle, initial_state=np.r_[np.zeros(3), ref.start, np.zeros(6)])
     rng = np.random.default_rng(seed)
     dt = ctrl.dt
@@ -62,20 +63,38 @@ def _fly(kind: str, corrected: bool, seed: int, stack: str = "hpc-erlsm", durati
     return np.sqrt(np.mean(np.square(errors), axis=0))
 
 
+# The corrections against the HPC's unfiltered arithmetic (filter_hz=None, the printed form's): there each
+# disturbed period's Gamma(t - tau) is off by the whole control effort and the extrapolation doubles it.
+UNFILTERED = {"filter_hz": None}
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_a_late_setpoint_told_to_the_compensator_keeps_hpc_on_the_circle(seed):
-    fixed = _fly("late", True, seed)
-    raw = _fly("late", False, seed)
-    assert fixed is not None and np.all(fixed < 0.01), fixed          # measured 2-6 mm (0.4 mm undisturbed)
-    assert raw is None or raw.max() > 20 * fixed.max(), (raw, fixed)   # measured 4-19 m
+    fixed = _fly("late", True, seed, **UNFILTERED)
+    raw = _fly("late", False, seed, **UNFILTERED)
+    assert fixed is not None and np.all(fixed < 0.01), fixed          # measured 3-5 mm (0.4 mm undisturbed)
+    assert raw is None or raw.max() > 20 * fixed.max(), (raw, fixed)   # measured 2-10 m
 
 
 @pytest.mark.parametrize("seed", [1, 2])
 def test_a_missed_measurement_costs_a_period_not_the_vehicle(seed):
-    fixed = _fly("missed", True, seed)
-    raw = _fly("missed", False, seed)
-    assert fixed is not None and np.all(fixed < 0.1), fixed           # measured 1-6 cm at 10 % missed
+    fixed = _fly("missed", True, seed, **UNFILTERED)
+    raw = _fly("missed", False, seed, **UNFILTERED)
+    assert fixed is not None and np.all(fixed < 0.1), fixed           # measured 1-3 cm at 10 % missed
     assert raw is None or raw.max() > 20 * fixed.max(), (raw, fixed)   # measured: diverged
+
+
+@pytest.mark.parametrize("kind", ["late", "missed"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_the_flown_filter_keeps_hpc_on_the_circle_even_uncorrected(kind, seed):
+    """The flown form's 10 Hz filter on Gamma(t - tau) (hpc.SOUND_FILTER_HZ) passes 27 % of a one-period spike:
+    10 % of the periods disturbed and nothing corrected, hpc-erlsm stays within millimetres (measured 0.5-3.7
+    mm); with the corrections 2-47 mm (the missed-measurement repeat does not help the filtered form)."""
+    for corrected in (False, True):
+        rms = _fly(kind, corrected, seed)
+        assert rms is not None and np.all(rms < 0.1), (corrected, rms)
+        if not corrected:
+            assert np.all(rms < 0.01), rms
 
 
 def test_the_undisturbed_flight_is_unchanged_bit_for_bit_by_a_matching_report():

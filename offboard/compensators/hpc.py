@@ -29,9 +29,19 @@ the result, in short:
   law that was applied (3.19). With inputs="commanded" this is exactly S_dot + K Sign(S); with "applied"
   it leaves out the rotor-limit and (x, y) attitude-loop lag, as the (3.11) estimate does.
 
+- filter_hz (not in the thesis): the flown form low-passes the measured Gamma(t - tau) at 10 Hz before the
+  loops (MeasurementFilter). Over a real-time link a period now and then pairs its measured acceleration
+  with the wrong input or reads no new measurement (a late setpoint, a late telemetry sample): Gamma(t - tau)
+  of that period is then off by the whole control effort (80-130 rad/s^2 on roll and pitch for one late
+  telemetry sample in the air), and the extrapolation above doubles it into the next torque. In the first
+  0.3 s of the hover test's climb one such period flew it 12 cm to 1.2 m sideways. The filter passes
+  27 % of a one-period spike and 16 % of the z chatter's period-to-period alternation, lowers the noise
+  gain from sqrt(5) to 0.57 and widens the stable model error G_true / G from 0.06-1.32 to 0.035-2.95
+  (analysis.py); docs/compensator-stability.md, "Timing slips"; benchmarks/liftoff_jitter.py.
+
 Forms: form="sound" (flown): acceleration "velocity", inputs "applied", fb_delay "current", smpc
-"printed". form="printed": acceleration "printed" (3.31 / 4.9), inputs "commanded", fb_delay "delayed",
-smpc "printed". Any option passed explicitly overrides the form's.
+"printed", filter_hz 10. form="printed": acceleration "printed" (3.31 / 4.9), inputs "commanded", fb_delay
+"delayed", smpc "printed", no filter. Any option passed explicitly overrides the form's (filter_hz=None: none).
 """
 
 from __future__ import annotations
@@ -43,10 +53,14 @@ from offboard.compensators.tde import DelayedPerturbation, desired_dynamics_fg
 
 FB_DELAYS = ("delayed", "current")
 SMPC_FORMS = ("printed", "integral", "off")
+SOUND_FILTER_HZ = 10.0     # the flown form's MeasurementFilter cutoff (docs/compensator-stability.md, "Timing slips")
 FORMS = {
-    "sound": {"acceleration": "velocity", "inputs": "applied", "fb_delay": "current", "smpc": "printed"},
-    "printed": {"acceleration": "printed", "inputs": "commanded", "fb_delay": "delayed", "smpc": "printed"},
+    "sound": {"acceleration": "velocity", "inputs": "applied", "fb_delay": "current", "smpc": "printed",
+              "filter_hz": SOUND_FILTER_HZ},
+    "printed": {"acceleration": "printed", "inputs": "commanded", "fb_delay": "delayed", "smpc": "printed",
+                "filter_hz": None},
 }
+FORM_DEFAULT = "form"      # filter_hz not given: the form's (an explicit None means no filter)
 
 
 class MeasurementFilter:
@@ -101,9 +115,10 @@ class HierarchicalCompensator(Compensator):
 
     form: "sound" (default, flown) or "printed" (literal); acceleration / inputs (DelayedPerturbation),
     fb_delay ("delayed" printed, "current"), smpc ("printed" unit gain, "integral" gain sm_rate * tau per
-    period, "off") override the form. filter_hz: None (printed: no filter) or the cutoff of a first-order
-    low-pass on Gamma(t - tau) before the loops (MeasurementFilter). channels: 1 where the estimate is applied, over
-    [phi, theta, psi, x, y, z] (x and y act only through the attitude loop).
+    period, "off") override the form. filter_hz: the cutoff of a first-order low-pass on Gamma(t - tau) before
+    the loops (MeasurementFilter), None for no filter; by default the form's (sound 10 Hz, printed none).
+    channels: 1 where the estimate is applied, over [phi, theta, psi, x, y, z] (x and y act only through the
+    attitude loop).
     """
 
     name = "hpc"
@@ -111,7 +126,8 @@ class HierarchicalCompensator(Compensator):
 
     def __init__(self, params: np.ndarray, dt: float = 0.005, *, form: str = "sound", acceleration: str | None = None,
                  inputs: str | None = None, fb_delay: str | None = None, smpc: str | None = None,
-                 sm_rate: float = 1.0, filter_hz: float | None = None, channels=(1, 1, 1, 1, 1, 1)):
+                 sm_rate: float = 1.0, filter_hz: float | None | str = FORM_DEFAULT,
+                 channels=(1, 1, 1, 1, 1, 1)):
         super().__init__(params, dt)
         if form not in FORMS:
             raise ValueError(f"unknown HPC form {form!r}; known: {', '.join(FORMS)}")
@@ -125,6 +141,11 @@ class HierarchicalCompensator(Compensator):
             raise ValueError(f"unknown smpc {opts['smpc']!r}; known: {', '.join(SMPC_FORMS)}")
         if not (np.isfinite(sm_rate) and sm_rate >= 0):
             raise ValueError("sm_rate must be finite and >= 0 (1/s)")
+        form_filter_hz = opts.pop("filter_hz")       # self.filter_hz, not among self.options
+        if isinstance(filter_hz, str):
+            if filter_hz != FORM_DEFAULT:
+                raise ValueError("filter_hz must be None or a positive number of hertz")
+            filter_hz = form_filter_hz
         mask, all_channels = channel_mask(channels)
         self.form = form
         self.options = opts

@@ -106,8 +106,9 @@ def run(quick: bool = False) -> StudyResult:
     fly("ERLSM", make_controller("erlsm", vehicle, dt=dt))
     fly("HPC-ERLSM", make_controller("hpc-erlsm", vehicle, dt=dt))
     fly("HPC-ERLSM (printed eqs.)", make_controller("hpc-erlsm", vehicle, dt=dt, form="printed"))
+    # the printed loops alone on the sound (3.11), without the flown form's measurement filter (not in the thesis)
     fly("HPC-ERLSM (printed 3.14/3.15 loops)",
-        make_controller("hpc-erlsm", vehicle, dt=dt, fb_delay="delayed", smpc="printed"))
+        make_controller("hpc-erlsm", vehicle, dt=dt, fb_delay="delayed", smpc="printed", filter_hz=None))
     fly("HPC-SM", make_controller("hpc-smc", vehicle, dt=dt))
     fly("HPC-SM (K = k/delta0)", _smc_equal_reaching_gain(vehicle, dt))
     peak_sine, peak, base = peak_reading_sine(ref, duration, vehicle)
