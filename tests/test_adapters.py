@@ -359,7 +359,10 @@ def fly_hover(make_sim, level: str, hover_s: float = 3.0, controller: str = "hpc
 # Known (2026-12-21, a 2-core AMD EPYC VM): hpc-erlsm at the torque level went 5 cm, 18-29 cm and once 2.4 m
 # sideways at liftoff in 4 of 13 runs here, some with no missed period, so not only the host's noise; the
 # reruns of the realtime marker let CI pass through it. Holding the compensator at zero until liftoff (as the
-# service does) was tried in this loop and made it worse (3 of 9 never lifted).
+# service does) was tried in this loop and made it worse (3 of 9 never lifted). Cause (2026-12, offline in
+# benchmarks/liftoff_jitter.py): one late telemetry sample or setpoint in the first 0.3 s of the climb, which
+# the HPC's extrapolation doubles; the flown HPC now filters Gamma(t - tau) at 10 Hz (tests/test_liftoff_slips.py,
+# docs/compensator-stability.md "Timing slips"): 4 of 4 runs passed on a loaded VM where the unfiltered 3 of 3 failed.
 @pytest.mark.parametrize(("level", "controller"), [("torque", "hpc-erlsm"), ("px4-attitude", "erlsm")])
 @pytest.mark.realtime
 def test_hover_at_1m_against_the_sim(make_sim, level, controller):
