@@ -248,10 +248,13 @@ def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
     """5 % of the vehicle's periods lose their measurement on the way (an rx filter on the service's real link):
     those periods find no new state. With measurement sync (the default) the service sends the last setpoint
     again and HPC differences the real interval next time; without it HPC reads a zero acceleration and feeds
-    the whole input back as a perturbation (tests/test_measurement_sync.py has the offline arithmetic)."""
+    the whole input back as a perturbation (tests/test_measurement_sync.py has the offline arithmetic). Without
+    sync, the unfiltered HPC (filter_hz=None, the printed form's) is flown: the flown form's 10 Hz filter on
+    Gamma(t - tau) passes only 27 % of such a spike: without sync it flew the circle at 1.3 and 4.2 mm (worst
+    axis) in 2 of 3 runs here, but once 19 cm; with sync 3.9-13 mm in 3 runs. So the sync stays on."""
     sim, port = start_sim(tmp_path, tag=f"sim-{sync}")
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", telemetry=False,
-                        measurement_sync=sync)
+                        measurement_sync=sync, controller_options={} if sync else {"filter_hz": None})
     svc = OffboardService(cfg)
     try:
         svc.start()
