@@ -363,6 +363,8 @@ def fly_hover(make_sim, level: str, hover_s: float = 3.0, controller: str = "hpc
 # benchmarks/liftoff_jitter.py): one late telemetry sample or setpoint in the first 0.3 s of the climb, which
 # the HPC's extrapolation doubles; the flown HPC now filters Gamma(t - tau) at 10 Hz (tests/test_liftoff_slips.py,
 # docs/compensator-stability.md "Timing slips"): 4 of 4 runs passed on a loaded VM where the unfiltered 3 of 3 failed.
+# Not against everything: with the host stealing 12-18 % of the CPU (a fresh-clone CI run here) it still went 48 cm
+# off on all three attempts; stalls that long are beyond the one-period slips the filter answers.
 @pytest.mark.parametrize(("level", "controller"), [("torque", "hpc-erlsm"), ("px4-attitude", "erlsm")])
 @pytest.mark.realtime
 def test_hover_at_1m_against_the_sim(make_sim, level, controller):
