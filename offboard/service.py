@@ -711,10 +711,10 @@ class OffboardService:
             self._switch.old.applied_input(u)
 
     def _ground_mode(self) -> str:
-        """auto: "hold" for TLUC, "reset-at-liftoff" for the others, as measured in lockstep trials on the circle
-        from the ground (docs/offboard-service.md, "Ground"): TLUC's estimate on the ground bang-bangs the
-        torques at their limit, the mixer then cuts the collective and the vehicle never lifts; HPC held at zero
-        on the ground flew the thesis sine 0.18 m off in y, against 0.5 mm when it runs on the ground too."""
+        """auto: "hold" (zero until liftoff) for every compensated stack, "reset-at-liftoff" for the others
+        (docs/offboard-service.md, "Ground: compensators until liftoff"): on the ground every estimate is the
+        ground's reaction; TLUC's bang-bangs the torques at their limit, the mixer then cuts the collective and the
+        vehicle never lifts."""
         mode = self.config.ground_compensator
         if mode != "auto":
             return mode
