@@ -31,6 +31,7 @@ from pymavlink.dialects.v20 import common as M
 from offboard.adapters import TorqueAdapter
 from offboard.controllers.registry import make_controller
 from offboard.model.vehicle import rolling_spider
+from offboard.references.base import quintic
 from offboard.state_estimate import StateAssembler
 from offboard.types import ReferenceSample
 from sim_bridge.mavlink.identity import Identity, Mode
@@ -51,12 +52,8 @@ def roundtrip(msg):
 
 
 def climb(t: float, z0: float, z1: float, T_: float = 2.0) -> ReferenceSample:
-    """tests/test_adapters.py::climb."""
-    s = min(max(t / T_, 0.0), 1.0)
-    d = z1 - z0
-    z = z0 + d * (10 * s**3 - 15 * s**4 + 6 * s**5)
-    vz = d * (30 * s**2 - 60 * s**3 + 30 * s**4) / T_ if 0 < s < 1 else 0.0
-    az = d * (60 * s - 180 * s**2 + 120 * s**3) / T_**2 if 0 < s < 1 else 0.0
+    """tests/test_adapters.py::climb: the references' quintic from z0 to z1 in T_ s, then hold."""
+    z, vz, az = quintic(t, 0.0, T_, z0, z1)
     return ReferenceSample(t, np.array([0.0, 0.0, z]), np.array([0.0, 0.0, vz]), np.array([0.0, 0.0, az]))
 
 
@@ -100,20 +97,16 @@ def fly(seed: int, *, p_sim=0.05, p_loop=0.05, mean=2.0, cap=12.0, c_mean=0.6, c
     for k in range(n):
         S[k] = max(k * T + l_sim[k], prev + 0.05)
         prev = S[k]
-    # client ticks: deadlines m T + PHASE; a step that ends after the next deadline skips to the first future one
-    events = []          # (time, kind, payload)
-    for k in range(n):
-        events.append((S[k], 0, k))
-    # simulate the client's grid lazily while merging
+    # client ticks: deadlines m T + PHASE; a step that ends after the next deadline skips to the first future one;
+    # the two timelines are merged as they go
     pending = []         # setpoints in flight: (arrival, u msg)
     tel_q = []           # telemetry in flight: (arrival, att, pos)
-    flight = {"t0": None, "z0": 0.0, "log": [], "skips": 0, "stale": 0, "late": 0}
+    flight = {"t0": None, "z0": 0.0, "log": [], "skips": 0, "stale": 0}
     m = 0
     last_vt = None
     go_k = None
     mode_k = None
     k_sim = 0
-    newest_target = None
     applied_from = {}        # vehicle step -> client step whose setpoint it flew
     last_sp_client = -1
     while k_sim < n:
@@ -122,8 +115,7 @@ def fly(seed: int, *, p_sim=0.05, p_loop=0.05, mean=2.0, cap=12.0, c_mean=0.6, c
             # vehicle tick: take what arrived, step, send telemetry
             while pending and pending[0][0] <= S[k_sim]:
                 _, msg, mm = pending.pop(0)
-                newest_target = parse_actuator(msg, v.t, limits)
-                v.offboard_setpoint(newest_target)
+                v.offboard_setpoint(parse_actuator(msg, v.t, limits))
                 last_sp_client = mm
             applied_from[k_sim] = last_sp_client
             if k_sim == arm_k:
@@ -178,7 +170,6 @@ def fly(seed: int, *, p_sim=0.05, p_loop=0.05, mean=2.0, cap=12.0, c_mean=0.6, c
             m = nxt
         if flight["t0"] is not None and m * T * 1e-3 - flight["t0"] > 2.5 + hover_s:
             break
-    # late setpoints: vehicle steps that flew an older client step than the one before them + 1
     log = np.array(flight["log"])
     hov = log[log[:, 0] > 2.5]
     err = hov[:, 1] - hov[:, 2]

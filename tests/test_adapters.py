@@ -31,6 +31,7 @@ from offboard.controllers.registry import make_controller
 from offboard.loop import FixedRateLoop
 from offboard.model.rotation import body_to_euler_rates, rotation_matrix
 from offboard.model.vehicle import rolling_spider
+from offboard.references.base import quintic
 from offboard.state_estimate import StateAssembler
 from offboard.types import Command, ReferenceSample, State
 from sim_bridge.mavlink.offboard import parse_actuator, parse_attitude, parse_local_ned
@@ -245,11 +246,7 @@ class Link:
 
 def climb(t: float, z0: float, z1: float, T: float = 2.0) -> ReferenceSample:
     """Quintic climb from z0 to z1 in T s (zero velocity and acceleration at both ends), then hold."""
-    s = min(max(t / T, 0.0), 1.0)
-    d = z1 - z0
-    z = z0 + d * (10 * s**3 - 15 * s**4 + 6 * s**5)
-    vz = d * (30 * s**2 - 60 * s**3 + 30 * s**4) / T if 0 < s < 1 else 0.0
-    az = d * (60 * s - 180 * s**2 + 120 * s**3) / T**2 if 0 < s < 1 else 0.0
+    z, vz, az = quintic(t, 0.0, T, z0, z1)
     return ReferenceSample(t, np.array([0.0, 0.0, z]), np.array([0.0, 0.0, vz]), np.array([0.0, 0.0, az]))
 
 
