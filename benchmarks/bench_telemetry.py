@@ -185,11 +185,13 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
     session = open_session("peer", listen=endpoint) if listen else open_session("peer", connect=endpoint)
     st, r, cmd, Xd, E = _period_messages()
     rms = np.full(6, 1e-3)
-    limits: list[str] = []
+
+    def payloads(t: float) -> list:
+        return period_payloads(t, st, r, cmd, level="torque", limits=[], compensator="hpc", Xd=Xd, E=E, rms=rms,
+                               mission="circle", in_mission=True)
+
     if floor:
-        templates = [(topic, *_split_at_t(encode(payload))) for topic, payload in period_payloads(
-            1.0, st, r, cmd, level="torque", limits=limits, compensator="hpc", Xd=Xd, E=E, rms=rms,
-            mission="circle", in_mission=True)]
+        templates = [(topic, *_split_at_t(encode(payload))) for topic, payload in payloads(1.0)]
         loop_template = _split_at_t(encode(LoopMsg(t=1.0, period=1.0 / RATE, missed=0, iterations=0)))
         pubs = [FloorPublisher(session, name, templates, loop_template, express=express,
                                bundled=(floor == "bundled")) for name in names]
@@ -197,19 +199,13 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
         pubs = [TelemetryPublisher(session, name, express=express) for name in names]
 
     def publish(pub, k: int) -> None:
-        t = time.monotonic()
-        for topic, payload in period_payloads(t, st, r, cmd, level="torque", limits=limits, compensator="hpc",
-                                              Xd=Xd, E=E, rms=rms, mission="circle", in_mission=True):
+        for topic, payload in payloads(time.monotonic()):
             payload.t = time.monotonic()
             pub.publish(topic, payload)
         if k % LOOP_EVERY == 0:
             pub.publish("loop", LoopMsg(t=time.monotonic(), period=1.0 / RATE, missed=0, iterations=k))
 
-    def put_period(pub, k: int) -> None:
-        if floor:
-            pub.put_period(k)
-        else:
-            publish(pub, k)
+    put_period = FloorPublisher.put_period if floor else publish
 
     def step(tick) -> None:
         for pub in pubs:                  # the N vehicles' samples leave in one burst per period (the worst case)
