@@ -107,9 +107,12 @@ class FlightPlan:
         return 1.0 if span <= 0 else min(max((t - self.t_start) / span, 0.0), 1.0)
 
     def in_mission(self, t: float) -> bool:
-        """True while the mission reference itself is flown (not the move before it, not the end hold)."""
+        """True while the mission reference itself is flown (not the move before it, not the end hold). Half-open
+        like sample(): at s == duration the reference is already the end hold's, at rest (a closed interval
+        counted that one period, the stop of a truncated mission, as flown: 0.1 rad of attitude error in one
+        sample, enough to fail a lockstep trial's agreement with the offline flight)."""
         s = t - self.t_start - self.pre
-        return self.kind == "mission" and 0.0 <= s <= self.duration
+        return self.kind == "mission" and 0.0 <= s < self.duration
 
     def sample(self, t: float) -> ReferenceSample:
         s = t - self.t_start
