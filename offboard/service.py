@@ -764,6 +764,11 @@ class OffboardService:
                 old = sw.old.step(st, ref)
                 w = quintic(s, 0.0, sw.length, 0.0, 1.0)[0] if sw.length > 0 else 1.0
                 cmd = _blend(old, cmd, w)
+                # the vehicle gets the blend, so each stack's compensator pairs the acceleration it will measure
+                # with the blend ((3.11), (4.4)), not with its own command: paired with its own, the difference
+                # reads as a perturbation, is fed back, and lands as a jump in the inputs when the blend ends
+                self.controller.applied_input(cmd.u)
+                sw.old.applied_input(cmd.u)
         self.last_cmd = cmd
         return cmd
 
