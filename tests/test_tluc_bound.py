@@ -38,7 +38,9 @@ def _estimates(comp, gamma):
 
 
 def _tluc(**kw):
-    return ThreeLoopCompensator(rolling_spider().model_vector(drag=False), TAU, **kw)
+    # the thesis's arithmetic, unfiltered: the bound (4.16) is about the loops themselves (the flown form's 10 Hz
+    # filter before them lowers the error further)
+    return ThreeLoopCompensator(rolling_spider().model_vector(drag=False), TAU, **{"filter_hz": None, **kw})
 
 
 def _lipschitz_signals(gamma_l: float, n: int, rng):

@@ -63,6 +63,16 @@ FORMS = {
 FORM_DEFAULT = "form"      # filter_hz not given: the form's (an explicit None means no filter)
 
 
+def resolve_filter_hz(filter_hz, form_filter_hz):
+    """The MeasurementFilter cutoff a compensator runs: filter_hz as given (None: no filter), or its form's when
+    not given (FORM_DEFAULT)."""
+    if isinstance(filter_hz, str):
+        if filter_hz != FORM_DEFAULT:
+            raise ValueError("filter_hz must be None or a positive number of hertz")
+        return form_filter_hz
+    return filter_hz
+
+
 class MeasurementFilter:
     """Optional first-order low-pass on the measured Gamma(t - tau), exact under ZOH:
     g_f(k) = b g_f(k-1) + (1 - b) g(k), b = exp(-2 pi f tau). None: no filter (the thesis has none).
@@ -141,11 +151,7 @@ class HierarchicalCompensator(Compensator):
             raise ValueError(f"unknown smpc {opts['smpc']!r}; known: {', '.join(SMPC_FORMS)}")
         if not (np.isfinite(sm_rate) and sm_rate >= 0):
             raise ValueError("sm_rate must be finite and >= 0 (1/s)")
-        form_filter_hz = opts.pop("filter_hz")       # self.filter_hz, not among self.options
-        if isinstance(filter_hz, str):
-            if filter_hz != FORM_DEFAULT:
-                raise ValueError("filter_hz must be None or a positive number of hertz")
-            filter_hz = form_filter_hz
+        filter_hz = resolve_filter_hz(filter_hz, opts.pop("filter_hz"))   # self.filter_hz, not among self.options
         mask, all_channels = channel_mask(channels)
         self.form = form
         self.options = opts

@@ -31,12 +31,15 @@ from __future__ import annotations
 import numpy as np
 
 from offboard.compensators.base import Compensator, StepRecord, channel_mask
-from offboard.compensators.hpc import MeasurementFilter
+from offboard.compensators.hpc import FORM_DEFAULT, SOUND_FILTER_HZ, MeasurementFilter, resolve_filter_hz
 from offboard.compensators.tde import DelayedPerturbation
 
+# The flown form filters Gamma(t - tau) at 10 Hz like the HPC's (hpc.MeasurementFilter): unfiltered, the loops'
+# extrapolation (4.11)-(4.12) multiplies a one-period error; in real time the switch to tluc-erlsm under the
+# thesis sine went 9 cm and 0.5 m off in 2 of 3 flights, filtered not (docs/compensator-stability.md, "TLUC").
 FORMS = {
-    "sound": {"acceleration": "velocity", "inputs": "applied"},
-    "printed": {"acceleration": "printed", "inputs": "commanded"},
+    "sound": {"acceleration": "velocity", "inputs": "applied", "filter_hz": SOUND_FILTER_HZ},
+    "printed": {"acceleration": "printed", "inputs": "commanded", "filter_hz": None},
 }
 
 
@@ -58,15 +61,16 @@ class ThreeLoopCompensator(Compensator):
     """TLUC (4.8)-(4.12); signals 'eta1', 'eta2', 'eta3', 'total'.
 
     form: "sound" (default) or "printed"; acceleration / inputs override it (DelayedPerturbation).
-    loops: how many loops of (4.10) are summed (3 as printed). filter_hz: None (printed) or the cutoff of a
-    first-order low-pass on Gamma(t - tau) before the loops. channels: 1 where the estimate is applied.
+    loops: how many loops of (4.10) are summed (3 as printed). filter_hz: the cutoff of a first-order low-pass on
+    Gamma(t - tau) before the loops; not given: the form's (sound 10 Hz, printed none); None: no filter (the
+    thesis has none). channels: 1 where the estimate is applied.
     """
 
     name = "tluc"
     loops = ("eta1", "eta2", "eta3")
 
     def __init__(self, params: np.ndarray, dt: float = 0.005, *, form: str = "sound", acceleration: str | None = None,
-                 inputs: str | None = None, loops: int = 3, filter_hz: float | None = None,
+                 inputs: str | None = None, loops: int = 3, filter_hz: float | None | str = FORM_DEFAULT,
                  channels=(1, 1, 1, 1, 1, 1)):
         super().__init__(params, dt)
         if form not in FORMS:
@@ -74,6 +78,7 @@ class ThreeLoopCompensator(Compensator):
         if loops not in (1, 2, 3):
             raise ValueError("loops must be 1, 2 or 3")
         opts = dict(FORMS[form])
+        filter_hz = resolve_filter_hz(filter_hz, opts.pop("filter_hz"))   # self.filter_hz, not among self.options
         if acceleration is not None:
             opts["acceleration"] = acceleration
         if inputs is not None:

@@ -57,8 +57,10 @@ def run(quick: bool = False) -> StudyResult:
     fly("ERLSM", erlsm())
     fly("TLUC-ERLSM", tluc())
     fly("TLUC-ERLSM (printed eqs.)", tluc(form="printed"))
-    fly("TLUC-ERLSM (printed 4.9 acceleration)", tluc(acceleration="printed"))
-    fly("TLUC-ERLSM (commanded x/y inputs)", tluc(inputs="commanded"))
+    # each printed choice alone, on the thesis's arithmetic (no filter; the flown form's 10 Hz filter moves the
+    # misaligned acceleration inside the unit circle, docs/compensator-stability.md)
+    fly("TLUC-ERLSM (printed 4.9 acceleration)", tluc(acceleration="printed", filter_hz=None))
+    fly("TLUC-ERLSM (commanded x/y inputs)", tluc(inputs="commanded", filter_hz=None))
     peak_sine, peak, base = peak_reading_sine(ref, duration, vehicle)
     flights["ERLSM (unperturbed)"] = base
     fly("ERLSM (peak u_max)", erlsm(), (peak_sine,))
