@@ -52,6 +52,7 @@ from offboard.adapters import (
 )
 from offboard.autopilot import Autopilot, autopilot_for
 from offboard.controllers.registry import UnknownController, available, make_controller
+from offboard.controllers.switches import SWITCH_CHOICES, flown_switch
 from offboard.flight_plan import FlightPlan
 from offboard.loop import FixedRateLoop, LoopTick
 from offboard.model.vehicle import Vehicle, load_vehicle
@@ -113,7 +114,9 @@ class ServiceConfig:
     end_hold: float = 1.0                  # s held at a mission's last point
     switch_blend: float = 0.25             # s over which a new controller takes over from the old one
     vehicle_timeout: float = 10.0          # s to hear the vehicle's first HEARTBEAT
-    controller_options: dict = field(default_factory=dict)
+    switch: str = "auto"                   # the sliding laws' switching function (switches.flown_switch): auto =
+                                           # tanh(S / 0.05) on the Ch. 3 / 4 stacks, the printed law on the others
+    controller_options: dict = field(default_factory=dict)   # builder overrides; a "switch" here wins
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     telemetry: bool = True
     zenoh_connect: str | None = None
@@ -138,6 +141,8 @@ class ServiceConfig:
             raise ConfigError(f"--level must be one of {', '.join(LEVELS)} (got {self.level!r})")
         if self.controller not in available():
             raise ConfigError(f"unknown controller {self.controller!r}; known: {', '.join(available())}")
+        if self.switch not in SWITCH_CHOICES:
+            raise ConfigError(f"--switch must be one of {', '.join(SWITCH_CHOICES)} (got {self.switch!r})")
         try:
             check_priority(self.realtime_priority)
         except ValueError as exc:
@@ -272,9 +277,13 @@ class OffboardService:
         self.input_corrections = 0          # periods whose applied input differed from the one the law computed
 
     # --- building blocks ----------------------------------------------------------------------------------------
+    def controller_options(self, name: str) -> dict:
+        """The builder overrides stack `name` is flown with: the flown switch, then controller_options."""
+        return {"switch": flown_switch(name, self.config.switch), **self.config.controller_options}
+
     def _build_controller(self, name: str):
         try:
-            ctrl = make_controller(name, self.vehicle, dt=self.period, **self.config.controller_options)
+            ctrl = make_controller(name, self.vehicle, dt=self.period, **self.controller_options(name))
         except UnknownController as exc:
             raise ConfigError(str(exc)) from None
         except TypeError as exc:
@@ -334,7 +343,8 @@ class OffboardService:
             raise ServiceError(str(exc)) from None
         self.adapter = self._make_adapter()
         self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
-                   f"{self.controller_name} at {cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
+                   f"{self.controller_name} ({self.controller_options(self.controller_name)['switch']} switch) at "
+                   f"{cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
         self.link.subscribe(("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"), self._on_state, sysid=self.sysid)
         self.link.subscribe(("SYS_STATUS",), self._on_sys_status, sysid=self.sysid)
         if self._reports_applied() and cfg.measurement_sync:

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
+from offboard.controllers.switches import SWITCH_CHOICES
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 AXES = ("phi", "theta", "psi", "x", "y", "z")
@@ -54,6 +55,10 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="loop rate, 1..1000 Hz (default 200)")
     ap.add_argument("--level", default="auto", choices=("auto", "torque", "attitude", "position"),
                     help="setpoint level (auto: torque on the built-in sim, attitude on PX4 / ArduPilot)")
+    ap.add_argument("--switch", default="auto", choices=SWITCH_CHOICES,
+                    help="the sliding laws' switching function: auto (default) flies tanh(S / 0.05) on the "
+                         "Ch. 3 / 4 stacks (smc, erlsm, hpc-*, tluc-erlsm) and the printed law on the others; sign "
+                         "flies the printed Sign of (3.20) everywhere (docs/offboard-loop.md, 'The flown switch')")
     ap.add_argument("--name", default="v1", help="the vehicle's name on zenoh (default v1)")
     ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT", help="join a zenoh router, e.g. tcp/host:7447")
     ap.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
@@ -205,7 +210,7 @@ def offboard_main(argv) -> int:
                             level=args.level, name=args.name, sysid=args.sysid, lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
-                            realtime_priority=args.realtime_priority)
+                            realtime_priority=args.realtime_priority, switch=args.switch)
         svc = OffboardService(cfg, on_event=_printer(args.quiet))
     except ConfigError as exc:
         print(f"quadstation offboard: {exc}", file=sys.stderr)
@@ -299,7 +304,8 @@ def trial_main(argv) -> int:
                             perturbations=perturbations, seed=args.seed, vehicle=args.vehicle, rate=args.rate,
                             level=args.level, telemetry=args.telemetry, zenoh_connect=args.zenoh_connect,
                             offline=args.lockstep and not args.no_offline, name=args.name,
-                            realtime_priority=None if args.lockstep else args.realtime_priority, say=say)
+                            realtime_priority=None if args.lockstep else args.realtime_priority,
+                            switch=args.switch, say=say)
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)
@@ -342,8 +348,10 @@ def agreement(trial_rms, offline_rms) -> bool:
 
 def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, perturbations=(), seed=0,
               vehicle="rolling-spider", rate=200.0, level="auto", telemetry=False, zenoh_connect=None,
-              offline=False, measurement_sync=True, name="v1", realtime_priority=None, say=print) -> dict:
-    """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict."""
+              offline=False, measurement_sync=True, name="v1", realtime_priority=None, switch="auto",
+              rms_from=None, say=print) -> dict:
+    """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict; rms_from
+    (s of mission): also "rms_from", the RMS over the mission from then on (e.g. after a liftoff transient)."""
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
     from offboard.sim_perturbations import perturbation_params
@@ -367,7 +375,7 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
             cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, vehicle=vehicle, rate=rate,
                                 level=level, lockstep=lockstep, telemetry=telemetry, zenoh_connect=zenoh_connect,
                                 keep_log=True, measurement_sync=measurement_sync, name=name,
-                                realtime_priority=realtime_priority)
+                                realtime_priority=realtime_priority, switch=switch)
             svc = OffboardService(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
             try:
                 svc.start()
@@ -382,15 +390,35 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
             if svc is not None:
                 svc.close()
             sim.stop()
+    if rms_from is not None:                # the loop has stopped: its log is whole
+        out["rms_from"] = {"from_s": float(rms_from), "rms": _rms_from(svc.log, float(rms_from))}
     say(f"{controller}: {'ok' if out['completed'] else 'FAILED ' + out['reason']} in {out['wall_s']:.2f} s")
     if offline:
         out["offline"] = offline_reference(controller, mission, duration=out["mission_s"], params=params,
                                            vehicle=vehicle, rate=rate, trial_rms=result.rms,
-                                           t_mission=out["mission_vehicle_time"])
+                                           t_mission=out["mission_vehicle_time"], switch=switch)
     return out
 
 
-def offline_reference(controller, mission, *, duration, params, vehicle, rate, trial_rms, t_mission=0.0) -> dict:
+def _rms_from(log, t_from: float) -> dict:
+    """Per-axis RMS of the tracking error over the mission periods from t_from s of mission on (the service's
+    own error, telemetry_out.tracking_error); NaN if none."""
+    from offboard.telemetry_out import tracking_error
+
+    a = log.arrays()
+    m = a["in_mission"].astype(bool)
+    if not m.any():
+        return dict.fromkeys(AXES, math.nan)
+    t = a["t"][m] - a["t"][m][0]
+    sel = t >= t_from
+    if not sel.any():
+        return dict.fromkeys(AXES, math.nan)
+    E = np.array([tracking_error(x, xd) for x, xd in zip(a["X"][m][sel], a["Xd"][m][sel], strict=True)])
+    return dict(zip(AXES, map(float, np.sqrt(np.mean(E ** 2, axis=0))), strict=True))
+
+
+def offline_reference(controller, mission, *, duration, params, vehicle, rate, trial_rms, t_mission=0.0,
+                      switch="auto") -> dict:
     """The same scenario flown by sim_bridge.simulate (no link, float64): RMS over the same mission seconds.
 
     The sim's input sine runs on its own clock, sin(2 pi f t_sim); the mission started at t_sim = t_mission,
@@ -398,6 +426,7 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
     from dataclasses import replace
 
     from offboard.controllers.registry import make_controller
+    from offboard.controllers.switches import flown_switch
     from offboard.model.rotation import wrap_angle
     from offboard.model.vehicle import load_vehicle
     from offboard.service import load_mission
@@ -409,7 +438,7 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
     settings = SimSettings.from_vehicle(v)
     for k, val in params.items():
         settings.set(k, val)
-    ctrl = make_controller(controller, v, dt=1.0 / rate)
+    ctrl = make_controller(controller, v, dt=1.0 / rate, switch=flown_switch(controller, switch))   # as the trial flew
     ref = load_mission(mission)
     wall0 = time.perf_counter()
     items = list(settings.perturbations())

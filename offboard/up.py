@@ -194,7 +194,7 @@ def _start_service(args, name, endpoint, sim):
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{args.api_port}", controller=args.controller,
                         vehicle=args.vehicle, rate=args.rate, level=args.level, name=name,
                         zenoh_connect=args.zenoh_connect, zenoh_listen=endpoint,
-                        realtime_priority=args.realtime_priority)
+                        realtime_priority=args.realtime_priority, switch=args.switch)
     svc = OffboardService(cfg, on_event=_printer(args.quiet))
     try:
         svc.start()

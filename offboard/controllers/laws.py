@@ -13,7 +13,6 @@ import numba
 
 SURFACE_KINDS = ("linear", "nonsingular-terminal")
 REACHING_KINDS = ("constant-rate", "exponential", "super-twisting")
-SWITCHES = ("sign", "tanh", "sat")
 BETA_SWITCHES = ("abs", "literal")
 
 COS_FLOOR = 0.2          # |cos(phi) cos(theta)| floor in u1 = -m v_z / (c phi c theta): about 78 deg of tilt

@@ -13,10 +13,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from offboard.controllers import laws
+from offboard.controllers import laws, switches
 from offboard.controllers.kernel import C_REACHING, C_SWITCH, G_ALPHA, G_DELTA0, G_K, G_K2, G_P, G_WIDTH
 
-SWITCHES = laws.SWITCHES
+SWITCHES = switches.SWITCHES
 
 
 @numba.njit(cache=True)

@@ -27,18 +27,18 @@ CH3_LAMBDA = np.array([6.0, 6.0, 5.0, 1.0, 1.0, 3.0])
 CH3_DELTA0, CH3_ALPHA, CH3_P = 0.7, 1.0, 1.0
 
 
-def _ch3_laws(reaching: str, switch: str = "sign", k=CH3_K, lam=CH3_LAMBDA):
+def _ch3_laws(reaching: str, switch: str = "sign", width: float = 0.05, k=CH3_K, lam=CH3_LAMBDA):
     def law(sl):
         if reaching == "erl":
-            r = ExponentialReaching(k[sl], CH3_DELTA0, CH3_ALPHA, CH3_P, switch=switch)
+            r = ExponentialReaching(k[sl], CH3_DELTA0, CH3_ALPHA, CH3_P, switch=switch, width=width)
         else:
-            r = ConstantRate(k[sl], switch=switch)
+            r = ConstantRate(k[sl], switch=switch, width=width)
         return ChannelLaw(LinearSurface(lam[sl]), r)
     return law(slice(3, 6)), law(slice(0, 3))
 
 
 def _sliding(name, vehicle, reaching, compensator_factory, dt, description, **kw):
-    position, attitude = _ch3_laws(reaching, kw.pop("switch", "sign"))
+    position, attitude = _ch3_laws(reaching, kw.pop("switch", "sign"), kw.pop("width", 0.05))
     params = vehicle.model_vector(drag=False)
     comp = compensator_factory(params, dt) if compensator_factory else Compensator(params, dt)
     return SlidingModeStack(vehicle, name=name, position=position, attitude=attitude, compensator=comp,

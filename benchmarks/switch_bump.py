@@ -1,0 +1,86 @@
+"""How bumpless a controller switch in flight is: the real-time flight of
+tests/test_offboard_service.py::test_real_time_torque_level_circle_switch_perturb_and_telemetry (the built-in sim
+process, the service in this process, SCHED_FIFO as `quadstation up` asks), hpc-erlsm on the circle, switched at
+55 % of it. Prints the largest period-to-period change of each input (in units of its range) in the 0.5 s after
+the switch and in the 2 s before it, and the mission's RMS.
+
+    python3 -m uv run python benchmarks/switch_bump.py [--to tluc-erlsm] [--blend 0.25] [--sine]
+        [--switch auto|sign|tanh|sat] [--runs 2]
+
+--sine turns the thesis sine (2 %, 1 Hz) on right after the switch, as the test did before 2026-12-21.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
+from offboard.controllers.switches import SWITCH_CHOICES
+from offboard.flight import fly_mission
+from offboard.service import OffboardService, ServiceConfig
+from sim_bridge.process import SimProcess, free_udp_port
+
+WINDOW = 0.5       # s after the switch
+BEFORE = 2.0       # s before it
+
+
+def run(to: str, blend: float, sine: bool, switch: str) -> dict:
+    port = free_udp_port()
+    with tempfile.TemporaryDirectory(prefix="switch-bump-") as tmp:
+        sim = SimProcess(["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
+                          "--gcs-port", "none", "--realtime-priority", str(SIM_PRIORITY)], Path(tmp), limit_s=300)
+        svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm",
+                                            keep_log=True, telemetry=False, realtime_priority=LOOP_PRIORITY,
+                                            switch=switch, switch_blend=blend))
+        try:
+            svc.start()
+            res: dict = {}
+            flight = threading.Thread(target=lambda: res.update(r=fly_mission(svc, "circle", duration=14.0,
+                                                                             say=lambda m: None)))
+            flight.start()
+            end = time.monotonic() + 30
+            while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.55) and time.monotonic() < end:
+                time.sleep(0.05)
+            t_switch = svc.t
+            ok, why = svc.set_controller(to)
+            if not ok:
+                raise SystemExit(f"switch refused: {why}")
+            if sine:
+                svc.set_perturbation("sine", {"frac": 0.02, "hz": 1.0})
+            flight.join(60)
+        finally:
+            svc.close()
+            sim.stop()
+    lg = svc.log.arrays()
+    du, t = np.abs(np.diff(lg["u"], axis=0)), lg["t"][1:]
+    after_sel = (t >= t_switch) & (t < t_switch + WINDOW)
+    after, before = du[after_sel], du[(t > t_switch - BEFORE) & (t < t_switch)]
+    k = int(np.argmax(after.max(axis=1)))
+    return {"after": after.max(axis=0), "before": before.max(axis=0), "at": float(t[after_sel][k] - t_switch),
+            "rms_mm": res["r"].rms[3:6] * 1e3, "completed": res["r"].completed}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--to", default="tluc-erlsm")
+    ap.add_argument("--blend", type=float, default=0.25, help="switch_blend s (0: no blend)")
+    ap.add_argument("--sine", action="store_true")
+    ap.add_argument("--switch", default="auto", choices=SWITCH_CHOICES)
+    ap.add_argument("--runs", type=int, default=2)
+    a = ap.parse_args()
+    for i in range(a.runs):
+        r = run(a.to, a.blend, a.sine, a.switch)
+        print(f"run {i}: |du| max after {np.array2string(r['after'], precision=5)} (largest {r['at']:.3f} s after "
+              f"the switch), before {np.array2string(r['before'], precision=5)}; RMS x/y/z "
+              f"{'/'.join(f'{v:.2f}' for v in r['rms_mm'])} mm{'' if r['completed'] else ' NOT COMPLETED'}",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
