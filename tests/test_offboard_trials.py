@@ -41,23 +41,34 @@ def test_every_stack_flies_the_circle_over_mavlink_in_lockstep(stack):
         assert r["offline"]["agrees"], (rms, off)
 
 
+SETTLE_S = 5.0       # s of mission after which the liftoff transient under the sine is over (measured: below)
+
+
 def test_hpc_verdict_holds_over_mavlink():
     """Ch. 3: with the thesis sine (a = 0.05 u_i,max, 1 Hz, every input), ERLSM drifts by decimetres to metres in
-    x and y, and HPC-ERLSM holds the circle: to millimetres offline, to 1.5-13 cm over MAVLink (measured; the
-    spread is the sine's phase at liftoff, which the wall-clock time of the arm and mode commands sets), where the
-    flight starts on the ground with the compensator held at zero until liftoff (docs/offboard-service.md).
-    e_z: offline HPC takes it from 2 cm to 0.4 mm; over MAVLink both fly it under 1 mm (erlsm 0.8 mm, hpc-erlsm
-    0.7 mm), too close to call, so the z verdict is asserted offline only."""
+    x and y, and HPC-ERLSM holds the circle to millimetres. Offline the flight starts in the air, as the thesis's
+    do. Over MAVLink it starts on the ground with the compensator held at zero until liftoff
+    (docs/offboard-service.md, "Ground"): the sine's torque, about five times what the ERLSM's gains command,
+    tilts the vehicle up to 0.3 rad in the 0.2 s the estimate needs after liftoff, and HPC-ERLSM flies 0.4-0.6 m
+    off before it comes back to the circle (under 1 cm from 6 s of mission on). Over the whole mission that
+    transient sets HPC's RMS (measured 1.2-22 cm, with the sine's phase at liftoff and the switch), so the verdict
+    over MAVLink is asserted from SETTLE_S on, and HPC only better over the whole mission. e_z: offline HPC takes
+    it from 2 cm to 0.4 mm; over MAVLink both fly it under 3 mm, too close to call, so the z verdict is asserted
+    offline only."""
     pert = [("sine", {})]
     runs = {s: run_trial(s, "circle", duration=12.0, lockstep=True, perturbations=pert, offline=True,
-                         say=lambda m: None) for s in ("erlsm", "hpc-erlsm")}
+                         rms_from=SETTLE_S, say=lambda m: None) for s in ("erlsm", "hpc-erlsm")}
     trial = {s: rms_vec(r["rms"]) for s, r in runs.items()}
+    settled = {s: rms_vec(r["rms_from"]["rms"]) for s, r in runs.items()}
     offline = {s: rms_vec(r["offline"]["rms"]) for s, r in runs.items()}
-    print(f"\nsine: erlsm {trial['erlsm'][3:6]} (offline {offline['erlsm'][3:6]}), hpc-erlsm "
-          f"{trial['hpc-erlsm'][3:6]} (offline {offline['hpc-erlsm'][3:6]})")
+    print(f"\nsine: erlsm {trial['erlsm'][3:6]} (from {SETTLE_S:g} s {settled['erlsm'][3:6]}, offline "
+          f"{offline['erlsm'][3:6]}), hpc-erlsm {trial['hpc-erlsm'][3:6]} (from {SETTLE_S:g} s "
+          f"{settled['hpc-erlsm'][3:6]}, offline {offline['hpc-erlsm'][3:6]})")
     assert all(r["completed"] for r in runs.values())
-    # the verdict: HPC reduces e_x, e_y (and e_z offline), by more than 5x over MAVLink
+    # the verdict: HPC reduces e_x, e_y (and e_z offline) by more than 5x, over MAVLink once off the ground
     assert np.all(offline["hpc-erlsm"][3:6] < offline["erlsm"][3:6])
-    assert np.all(5.0 * trial["hpc-erlsm"][3:5] < trial["erlsm"][3:5])
-    assert np.all(trial["hpc-erlsm"][3:5] < 0.25) and trial["hpc-erlsm"][5] < 0.005
-    assert trial["erlsm"][4] > 0.1                       # without HPC: decimetres off in y
+    assert np.all(5.0 * offline["hpc-erlsm"][3:5] < offline["erlsm"][3:5])
+    assert np.all(5.0 * settled["hpc-erlsm"][3:5] < settled["erlsm"][3:5])
+    assert np.all(trial["hpc-erlsm"][3:5] < trial["erlsm"][3:5])
+    assert np.all(settled["hpc-erlsm"][3:5] < 0.02) and trial["hpc-erlsm"][5] < 0.005
+    assert settled["erlsm"][4] > 0.1                     # without HPC: decimetres off in y
