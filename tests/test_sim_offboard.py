@@ -160,7 +160,9 @@ def test_lockstep_torque_level_is_deterministic_and_faster_than_real_time(make_s
         finals.append((odom.x, odom.y, odom.z, tuple(odom.q), odom.vz))
         speed = sim_s / wall
         print(f"lockstep torque-level client: {speed:.1f} x real time ({500 / wall:.0f} setpoints/s)")
-        assert speed > 2.0
+        # not paced by the wall clock (real time would be 1.0); how much faster is a benchmark's figure, not a
+        # bound here: 3.6x on a quiet host, 1.8x in a CI run whose host stole 30 % of the CPU
+        assert speed > 1.0
         assert srv.runtimes[0].lockstep_ticks == 505
         srv.stop()
     assert finals[0] == finals[1]                        # bit for bit the same flight
