@@ -49,9 +49,8 @@ def run(controller: str, switch: str) -> dict:
             ok, why = svc.start_mission(str(wp))
             if not ok:
                 raise SystemExit(f"mission: {why}")
-            end = time.monotonic() + 30
-            while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.6) and time.monotonic() < end:
-                time.sleep(0.02)
+            if not svc.wait_mission_progress(0.6, timeout=30.0):
+                raise SystemExit("the mission did not get to 60 %")
             ok, why = svc.pause_mission()
             if not ok:
                 raise SystemExit(f"pause: {why}")

@@ -14,15 +14,13 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import threading
-import time
 from pathlib import Path
 
 import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from offboard.controllers.switches import SWITCH_CHOICES
-from offboard.flight import fly_mission
+from offboard.flight import MissionThread
 from offboard.service import OffboardService, ServiceConfig
 from sim_bridge.process import SimProcess, free_udp_port
 
@@ -40,13 +38,9 @@ def run(to: str, blend: float, sine: bool, switch: str) -> dict:
                                             switch=switch, switch_blend=blend))
         try:
             svc.start()
-            res: dict = {}
-            flight = threading.Thread(target=lambda: res.update(r=fly_mission(svc, "circle", duration=14.0,
-                                                                             say=lambda m: None)))
-            flight.start()
-            end = time.monotonic() + 30
-            while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.55) and time.monotonic() < end:
-                time.sleep(0.05)
+            flight = MissionThread(svc, "circle", duration=14.0)
+            if not svc.wait_mission_progress(0.55, timeout=30.0):
+                raise SystemExit("the mission did not get to 55 %")
             t_switch = svc.t
             ok, why = svc.set_controller(to)
             if not ok:
@@ -54,6 +48,8 @@ def run(to: str, blend: float, sine: bool, switch: str) -> dict:
             if sine:
                 svc.set_perturbation("sine", {"frac": 0.02, "hz": 1.0})
             flight.join(60)
+            if flight.result is None:
+                raise SystemExit(f"the flight did not finish: {flight.error!r}")
         finally:
             svc.close()
             sim.stop()
@@ -63,7 +59,7 @@ def run(to: str, blend: float, sine: bool, switch: str) -> dict:
     after, before = du[after_sel], du[(t > t_switch - BEFORE) & (t < t_switch)]
     k = int(np.argmax(after.max(axis=1)))
     return {"after": after.max(axis=0), "before": before.max(axis=0), "at": float(t[after_sel][k] - t_switch),
-            "rms_mm": res["r"].rms[3:6] * 1e3, "completed": res["r"].completed}
+            "rms_mm": flight.result.rms[3:6] * 1e3, "completed": flight.result.completed}
 
 
 def main() -> None:

@@ -2,6 +2,8 @@
 
     result = fly_mission(svc, "circle", say=print)
     result.completed, result.reason, result.rms          # rms: per channel over the mission (docs)
+    flight = MissionThread(svc, "circle", duration=14.0)  # the same in a thread, to act on the service meanwhile
+    flight.join(60); flight.result
 
 Sequence: let the setpoint stream run (PX4 wants it for over 1 s before it accepts offboard), arm once the
 vehicle is ready (retrying with the vehicle's own reasons), start the mission from the ground in offboard,
@@ -11,6 +13,7 @@ wait for it (progress every second), land with the autopilot's land mode, wait u
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -58,6 +61,26 @@ def fly_mission(svc: OffboardService, mission, *, duration: float | None = None,
                                 svc.status())
         say("landed and disarmed")
     return FlightResult(completed, outcome, rms, mission_s, svc.status())
+
+
+class MissionThread(threading.Thread):
+    """fly_mission in a daemon thread, started at once (silent unless say= is given); .result once joined
+    (None if it raised: .error)."""
+
+    def __init__(self, svc: OffboardService, mission, **kw):
+        super().__init__(daemon=True, name="mission")
+        kw.setdefault("say", lambda m: None)
+        self._args = (svc, mission, kw)
+        self.result: FlightResult | None = None
+        self.error: BaseException | None = None
+        self.start()
+
+    def run(self) -> None:
+        svc, mission, kw = self._args
+        try:
+            self.result = fly_mission(svc, mission, **kw)
+        except BaseException as exc:  # noqa: BLE001 - handed to the joining thread
+            self.error = exc
 
 
 def _err_text(svc: OffboardService) -> str:

@@ -1284,6 +1284,13 @@ class OffboardService:
         t_end = self.t + seconds
         return self._wait_for(lambda: self.t >= t_end, timeout if timeout is not None else seconds * 5 + 5)
 
+    def wait_mission_progress(self, fraction: float, timeout: float = 30.0) -> bool:
+        """Wait until a mission is flown past `fraction` (0..1) of its move and mission (FlightPlan.progress)."""
+        def past() -> bool:
+            plan = self.plan
+            return self.phase == "mission" and plan is not None and plan.progress(self.t) > fraction
+        return self._wait_for(past, timeout)
+
     def wait_plan_done(self, timeout: float, progress: Callable[[float], None] | None = None) -> str:
         """Until the plan is done ('done'), a failsafe ('failsafe: ...'), link loss or the timeout."""
         end = time.monotonic() + timeout

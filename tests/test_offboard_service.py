@@ -9,7 +9,6 @@ import json
 import os
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
@@ -20,7 +19,7 @@ from sim_peer import Client, wait_text
 from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
-from offboard.flight import fly_mission
+from offboard.flight import MissionThread, fly_mission
 from offboard.service import ConfigError, OffboardService, ServiceConfig
 from offboard.service_cli import offboard_main, trial_main
 from sim_bridge.process import SimProcess, free_udp_port, quadstation_command, terminate
@@ -101,14 +100,9 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
 
         sub = TelemetrySubscriber(session, "quad/rt1/*", on_sample)
         client = CommandClient(session, "rt1", timeout=5.0)
-        result: dict = {}
-        flight = threading.Thread(target=lambda: result.update(r=fly_mission(svc, "circle", duration=14.0,
-                                                                             say=lambda m: None)))
-        flight.start()
+        flight = MissionThread(svc, "circle", duration=14.0)
         # at t ~ 8 s of the mission (circling): switch the controller over zenoh, then the thesis sine on
-        end = time.monotonic() + 30
-        while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.55) and time.monotonic() < end:
-            time.sleep(0.05)
+        assert svc.wait_mission_progress(0.55, timeout=30.0)
         t_switch = svc.t
         reply = client.call("controller", {"name": "tluc-erlsm"})
         assert reply.ok, reply.message
@@ -117,16 +111,14 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
         assert not bad.ok and "unknown controller" in bad.message
         # the sine once the switch's window is over: the sim's sine runs on its own clock, so its onset is a step
         # of up to 2 % of every input, which the compensators answer in the next periods; that is not the switch
-        end = time.monotonic() + 5
-        while svc.t < t_switch + SWITCH_WINDOW and time.monotonic() < end:
-            time.sleep(0.02)
+        assert svc.wait_service_time(t_switch + SWITCH_WINDOW - svc.t, timeout=5.0)
         t_sine = svc.t
         reply = client.call("perturbation", {"name": "sine", "params": {"frac": 0.02, "hz": 1.0}})
         assert reply.ok, reply.message
         assert svc.paramc.get("SIM_SINE_FRAC", refresh=True) == pytest.approx(0.02)
         flight.join(60)
-        assert not flight.is_alive()
-        r = result["r"]
+        assert not flight.is_alive() and flight.error is None, flight.error
+        r = flight.result
         assert r.completed, r.reason
         assert not svc.armed
         stats = svc.loop.stats()
@@ -206,9 +198,7 @@ def test_pause_resume_and_return_over_zenoh(tmp_path):
         wp.write_text("speed: 0.5\nwaypoints:\n  - [0, 0, 0]\n  - [0, 0, -1]\n  - [2, 0, -1]\n")
         ok, why = svc.start_mission(str(wp))
         assert ok, why
-        end = time.monotonic() + 30
-        while not (svc.phase == "mission" and svc.plan.progress(svc.t) > 0.6) and time.monotonic() < end:
-            time.sleep(0.02)
+        assert svc.wait_mission_progress(0.6, timeout=30.0)
         bad = client.call("mission", {"action": "resume"})
         assert not bad.ok and "no mission is paused" in bad.message
         reply = client.call("mission", {"action": "pause"})
