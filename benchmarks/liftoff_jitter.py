@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import common as M
 
 from offboard.adapters import TorqueAdapter
 from offboard.controllers.registry import make_controller
-from offboard.controllers.switches import flown_switch
+from offboard.controllers.switches import flown_options
 from offboard.model.vehicle import rolling_spider
 from offboard.references.base import quintic
 from offboard.state_estimate import StateAssembler
@@ -78,7 +78,7 @@ def fly(seed: int, *, p_sim=0.05, p_loop=0.05, mean=2.0, cap=12.0, c_mean=0.6, c
     limits = (s.thr_max_n, s.tq_max_x, s.tq_max_y, s.tq_max_z)
     adapter = TorqueAdapter(limits[0], limits[1:])
     # the switch the service flies (offboard/controllers/switches.py) unless an option names one
-    ctrl = make_controller(controller, vehicle, dt=0.005, **{"switch": flown_switch(controller), **(options or {})})
+    ctrl = make_controller(controller, vehicle, dt=0.005, **flown_options(controller, options=options))
     if stack is not None:
         stack(ctrl)
     sa = StateAssembler(system=None)

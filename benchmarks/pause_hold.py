@@ -24,17 +24,15 @@ import numpy as np
 from gcs.realtime import cpu_times, steal_percent
 from offboard.controllers.switches import SWITCH_CHOICES
 from offboard.service import OffboardService, ServiceConfig
-from sim_bridge.process import SimProcess, free_udp_port
+from sim_bridge.process import start_offboard_sim
 
 MISSION = "speed: 0.5\nwaypoints:\n  - [0, 0, 0]\n  - [0, 0, -1]\n  - [2, 0, -1]\n"
 BUSY_LIMIT_S = 120      # a busy process's own time limit, whatever happens to this one
 
 
 def run(controller: str, switch: str) -> dict:
-    port = free_udp_port()
     with tempfile.TemporaryDirectory(prefix="pause-hold-") as tmp:
-        sim = SimProcess(["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
-                          "--gcs-port", "none"], Path(tmp), limit_s=300)
+        sim, port = start_offboard_sim(Path(tmp))
         svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller,
                                             telemetry=False, switch=switch))
         try:

@@ -22,17 +22,15 @@ from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from offboard.controllers.switches import SWITCH_CHOICES
 from offboard.flight import MissionThread
 from offboard.service import OffboardService, ServiceConfig
-from sim_bridge.process import SimProcess, free_udp_port
+from sim_bridge.process import start_offboard_sim
 
 WINDOW = 0.5       # s after the switch
 BEFORE = 2.0       # s before it
 
 
 def run(to: str, blend: float, sine: bool, switch: str) -> dict:
-    port = free_udp_port()
     with tempfile.TemporaryDirectory(prefix="switch-bump-") as tmp:
-        sim = SimProcess(["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
-                          "--gcs-port", "none", "--realtime-priority", str(SIM_PRIORITY)], Path(tmp), limit_s=300)
+        sim, port = start_offboard_sim(Path(tmp), "--realtime-priority", str(SIM_PRIORITY))
         svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm",
                                             keep_log=True, telemetry=False, realtime_priority=LOOP_PRIORITY,
                                             switch=switch, switch_blend=blend))

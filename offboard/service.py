@@ -52,7 +52,7 @@ from offboard.adapters import (
 )
 from offboard.autopilot import Autopilot, autopilot_for
 from offboard.controllers.registry import UnknownController, available, make_controller
-from offboard.controllers.switches import SWITCH_CHOICES, flown_switch
+from offboard.controllers.switches import SWITCH_CHOICES, flown_options
 from offboard.flight_plan import FlightPlan
 from offboard.loop import FixedRateLoop, LoopTick
 from offboard.model.vehicle import Vehicle, load_vehicle
@@ -170,6 +170,20 @@ class PeriodLog:
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: np.asarray(getattr(self, k)) for k in ("t", "X", "Xd", "u", "in_mission")}
 
+    def mission_rms(self, t_from: float = 0.0) -> np.ndarray:
+        """RMS per channel of the tracking error over the mission's periods from t_from s of mission on (NaN if
+        none). Read it once the loop has stopped: the loop appends to each list in turn."""
+        a = self.arrays()
+        m = a["in_mission"].astype(bool)
+        if not m.any():
+            return np.full(6, math.nan)
+        t = a["t"][m]
+        sel = t - t[0] >= t_from
+        if not sel.any():
+            return np.full(6, math.nan)
+        E = tracking_error(a["X"][m][sel], a["Xd"][m][sel])
+        return np.sqrt(np.mean(E ** 2, axis=0))
+
 
 @dataclass
 class _Switch:
@@ -279,7 +293,7 @@ class OffboardService:
     # --- building blocks ----------------------------------------------------------------------------------------
     def controller_options(self, name: str) -> dict:
         """The builder overrides stack `name` is flown with: the flown switch, then controller_options."""
-        return {"switch": flown_switch(name, self.config.switch), **self.config.controller_options}
+        return flown_options(name, self.config.switch, self.config.controller_options)
 
     def _build_controller(self, name: str):
         try:

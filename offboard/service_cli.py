@@ -391,43 +391,27 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
                 svc.close()
             sim.stop()
     if rms_from is not None:                # the loop has stopped: its log is whole
-        out["rms_from"] = {"from_s": float(rms_from), "rms": _rms_from(svc.log, float(rms_from))}
+        rms = svc.log.mission_rms(float(rms_from))
+        out["rms_from"] = {"from_s": float(rms_from), "rms": dict(zip(AXES, map(float, rms), strict=True))}
     say(f"{controller}: {'ok' if out['completed'] else 'FAILED ' + out['reason']} in {out['wall_s']:.2f} s")
     if offline:
         out["offline"] = offline_reference(controller, mission, duration=out["mission_s"], params=params,
                                            vehicle=vehicle, rate=rate, trial_rms=result.rms,
-                                           t_mission=out["mission_vehicle_time"], switch=switch)
+                                           t_mission=out["mission_vehicle_time"],
+                                           options=svc.controller_options(controller))
     return out
 
 
-def _rms_from(log, t_from: float) -> dict:
-    """Per-axis RMS of the tracking error over the mission periods from t_from s of mission on (the service's
-    own error, telemetry_out.tracking_error); NaN if none."""
-    from offboard.telemetry_out import tracking_error
-
-    a = log.arrays()
-    m = a["in_mission"].astype(bool)
-    if not m.any():
-        return dict.fromkeys(AXES, math.nan)
-    t = a["t"][m] - a["t"][m][0]
-    sel = t >= t_from
-    if not sel.any():
-        return dict.fromkeys(AXES, math.nan)
-    E = np.array([tracking_error(x, xd) for x, xd in zip(a["X"][m][sel], a["Xd"][m][sel], strict=True)])
-    return dict(zip(AXES, map(float, np.sqrt(np.mean(E ** 2, axis=0))), strict=True))
-
-
 def offline_reference(controller, mission, *, duration, params, vehicle, rate, trial_rms, t_mission=0.0,
-                      switch="auto") -> dict:
+                      options=None) -> dict:
     """The same scenario flown by sim_bridge.simulate (no link, float64): RMS over the same mission seconds.
 
     The sim's input sine runs on its own clock, sin(2 pi f t_sim); the mission started at t_sim = t_mission,
-    so the offline sine gets the phase 2 pi f t_mission to meet the vehicle in the same phase."""
+    so the offline sine gets the phase 2 pi f t_mission to meet the vehicle in the same phase. options: the
+    builder overrides the trial's stack flew with (OffboardService.controller_options)."""
     from dataclasses import replace
 
     from offboard.controllers.registry import make_controller
-    from offboard.controllers.switches import flown_switch
-    from offboard.model.rotation import wrap_angle
     from offboard.model.vehicle import load_vehicle
     from offboard.service import load_mission
     from sim_bridge.perturbations import InputSine, PerturbationSet
@@ -438,7 +422,7 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
     settings = SimSettings.from_vehicle(v)
     for k, val in params.items():
         settings.set(k, val)
-    ctrl = make_controller(controller, v, dt=1.0 / rate, switch=flown_switch(controller, switch))   # as the trial flew
+    ctrl = make_controller(controller, v, dt=1.0 / rate, **(options or {}))
     ref = load_mission(mission)
     wall0 = time.perf_counter()
     items = list(settings.perturbations())
@@ -447,9 +431,7 @@ def offline_reference(controller, mission, *, duration, params, vehicle, rate, t
                  for p in items]
     lg = simulate(ctrl, ref, duration=max(duration - 1.0 / rate, 1.0 / rate),
                   perturbations=PerturbationSet(items, seed=settings.seed))
-    E = lg.X - lg.Xd
-    E[:, 2] = wrap_angle(E[:, 2])
-    rms = np.sqrt(np.mean(E ** 2, axis=0))
+    rms = np.sqrt(np.mean(lg.E ** 2, axis=0))
     return {"rms": dict(zip(AXES, map(float, rms), strict=True)), "wall_s": time.perf_counter() - wall0,
             "diverged": lg.diverged, "agrees": agreement(trial_rms, rms),
             "tolerance_text": f"{AGREE_ABS:g} + {AGREE_REL:g} x offline"}

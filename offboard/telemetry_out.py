@@ -23,9 +23,10 @@ NAN6 = [math.nan] * 6
 
 
 def tracking_error(X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
-    """E = X - X_d with the yaw error wrapped to [-pi, pi) (docs/telemetry.md, errors)."""
+    """E = X - X_d with the yaw error wrapped to [-pi, pi) (docs/telemetry.md, errors); one state (6,) or a log of
+    them (..., 6)."""
     E = np.asarray(X, float) - np.asarray(Xd, float)
-    E[2] = float(wrap_angle(E[2]))
+    E[..., 2] = wrap_angle(E[..., 2])
     return E
 
 

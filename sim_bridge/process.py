@@ -112,3 +112,14 @@ class SimProcess:
                 text = ""
             parts.append(f"--- simulator {name} (last {limit} chars) ---\n{text[-limit:]}")
         return "\n".join(parts)
+
+
+def start_offboard_sim(workdir: Path, *extra: str, gcs_port: int | None = None, limit_s: float = 300.0,
+                       tag: str | None = None) -> tuple[SimProcess, int]:
+    """One `quadstation sim` for an offboard service on loopback: its API on a free port (returned, for
+    udpin://127.0.0.1:PORT), the local ports the system picks, quiet, no GCS port unless gcs_port; extra: more sim
+    arguments (e.g. --realtime-priority 30)."""
+    port = free_udp_port()
+    args = ["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
+            "--gcs-port", str(gcs_port) if gcs_port else "none", *extra]
+    return SimProcess(args, workdir, limit_s=limit_s, tag=tag), port

@@ -28,7 +28,7 @@ from offboard.adapters import (
     quaternion_from_euler,
 )
 from offboard.controllers.registry import make_controller
-from offboard.controllers.switches import flown_switch
+from offboard.controllers.switches import flown_options
 from offboard.loop import FixedRateLoop
 from offboard.model.rotation import body_to_euler_rates, rotation_matrix
 from offboard.model.vehicle import rolling_spider
@@ -270,7 +270,7 @@ def fly_hover(make_sim, level: str, hover_s: float = 3.0, controller: str = "hpc
         adapter = TorqueAdapter.from_params(params)
     else:
         adapter = PX4AttitudeAdapter.from_params(params, mass=vehicle.mass, g=vehicle.g)
-    ctrl = make_controller(controller, vehicle, dt=0.005, switch=flown_switch(controller))   # as the service flies
+    ctrl = make_controller(controller, vehicle, dt=0.005, **flown_options(controller))   # as the service flies
     # warm up: the first step loads the compiled kernels (about 10 ms, two periods) and must not be in the loop
     ctrl.step(State(0.0, np.zeros(6), np.zeros(6)), ReferenceSample.hold(0.0, np.zeros(3)))
     ctrl.reset()

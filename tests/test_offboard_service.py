@@ -10,7 +10,6 @@ import os
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,14 +21,7 @@ from gcs.telemetry.session import open_session
 from offboard.flight import MissionThread, fly_mission
 from offboard.service import ConfigError, OffboardService, ServiceConfig
 from offboard.service_cli import offboard_main, trial_main
-from sim_bridge.process import SimProcess, free_udp_port, quadstation_command, terminate
-
-
-def start_sim(tmp_path: Path, *extra: str, gcs_port: int | None = None, tag: str = "sim") -> tuple[SimProcess, int]:
-    port = free_udp_port()
-    args = ["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
-            "--gcs-port", str(gcs_port) if gcs_port else "none", *extra]
-    return SimProcess(args, tmp_path, limit_s=300.0, tag=tag), port
+from sim_bridge.process import free_udp_port, quadstation_command, start_offboard_sim, terminate
 
 
 # --- bad input: clear errors, non-zero exits ----------------------------------------------------------------------
@@ -80,7 +72,7 @@ SWITCH_WINDOW = 0.5      # s after a controller switch in which its bump is look
 def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
     # scheduled as `quadstation up` and `trial` schedule them by default (SCHED_FIFO, docs/offboard-loop.md):
     # at normal priority on a VM whose idle vCPU wakes up to 1 ms late, this flight went 0.38 m off in x
-    sim, port = start_sim(tmp_path, "--realtime-priority", str(SIM_PRIORITY))
+    sim, port = start_offboard_sim(tmp_path, "--realtime-priority", str(SIM_PRIORITY))
     endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", name="rt1", keep_log=True,
                         zenoh_listen=endpoint, realtime_priority=LOOP_PRIORITY)
@@ -155,7 +147,7 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
 
 @pytest.mark.realtime
 def test_real_time_attitude_level_circle(tmp_path):
-    sim, port = start_sim(tmp_path)
+    sim, port = start_offboard_sim(tmp_path)
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", level="attitude", telemetry=False)
     svc = OffboardService(cfg)
     try:
@@ -177,7 +169,7 @@ def test_pause_resume_and_return_over_zenoh(tmp_path):
     """cmd/mission pause and resume: the vehicle holds where the mission was and then flies the rest of it, the
     status says paused (with the battery); cmd/return: refused on the ground with the reason, in the air the
     vehicle's own RTL takes it home from 2 m away and lands it, and it disarms."""
-    sim, port = start_sim(tmp_path)
+    sim, port = start_offboard_sim(tmp_path)
     endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
     svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", name="rtl1",
                                         zenoh_listen=endpoint))
@@ -253,7 +245,7 @@ def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
     sync, the unfiltered HPC (filter_hz=None, the printed form's) is flown: the flown form's 10 Hz filter on
     Gamma(t - tau) passes only 27 % of such a spike: without sync it flew the circle at 1.3 and 4.2 mm (worst
     axis) in 2 of 3 runs here, but once 19 cm; with sync 3.9-13 mm in 3 runs. So the sync stays on."""
-    sim, port = start_sim(tmp_path, tag=f"sim-{sync}")
+    sim, port = start_offboard_sim(tmp_path, tag=f"sim-{sync}")
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", telemetry=False,
                         measurement_sync=sync, controller_options={} if sync else {"filter_hz": None})
     svc = OffboardService(cfg)
@@ -279,7 +271,7 @@ def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
 # --- link loss and service loss -----------------------------------------------------------------------------------
 @pytest.mark.realtime
 def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
-    sim, port = start_sim(tmp_path)
+    sim, port = start_offboard_sim(tmp_path)
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", telemetry=False, link_timeout=1.5)
     events: list = []
     svc = OffboardService(cfg, on_event=lambda lv, m: events.append((lv, m)))
@@ -308,7 +300,7 @@ def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
 @pytest.mark.realtime
 def test_stopping_the_service_makes_the_vehicle_fail_safe(tmp_path):
     gcs = Client()
-    sim, port = start_sim(tmp_path, gcs_port=gcs.port, tag="sim-failsafe")
+    sim, port = start_offboard_sim(tmp_path, gcs_port=gcs.port, tag="sim-failsafe")
     out = (tmp_path / "svc.out").open("w")
     proc = subprocess.Popen([*quadstation_command(), "offboard", "--connect", f"udpin://127.0.0.1:{port}",
                              "--controller", "erlsm", "--mission", "hover", "--no-telemetry"],
@@ -332,7 +324,7 @@ def test_stopping_the_service_makes_the_vehicle_fail_safe(tmp_path):
 
 @pytest.mark.realtime
 def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
-    sim, port = start_sim(tmp_path, tag="sim-sigterm")
+    sim, port = start_offboard_sim(tmp_path, tag="sim-sigterm")
     res = tmp_path / "res.json"
     out = (tmp_path / "svc.out").open("w")
     proc = subprocess.Popen([*quadstation_command(), "offboard", "--connect", f"udpin://127.0.0.1:{port}",

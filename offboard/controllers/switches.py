@@ -23,6 +23,11 @@ FLOWN_SWITCH = "tanh"
 FLOWN_SMOOTH = ("smc", "erlsm", "hpc-erlsm", "hpc-smc", "tluc-erlsm")    # the stacks "auto" flies FLOWN_SWITCH on
 
 
+def flown_options(name: str, switch: str = "auto", options: dict | None = None) -> dict:
+    """The builder overrides stack `name` is flown with: its flown switch, then `options` (a "switch" there wins)."""
+    return {"switch": flown_switch(name, switch), **(options or {})}
+
+
 def flown_switch(name: str, switch: str = "auto") -> str:
     """The switching function stack `name` flies under `switch`: "auto" gives FLOWN_SWITCH on the FLOWN_SMOOTH
     stacks and the printed Sign on the others; any other choice is itself."""
