@@ -242,12 +242,15 @@ def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
     those periods find no new state. With measurement sync (the default) the service sends the last setpoint
     again and HPC differences the real interval next time; without it HPC reads a zero acceleration and feeds
     the whole input back as a perturbation (tests/test_measurement_sync.py has the offline arithmetic). Without
-    sync, the unfiltered HPC (filter_hz=None, the printed form's) is flown: the flown form's 10 Hz filter on
-    Gamma(t - tau) passes only 27 % of such a spike: without sync it flew the circle at 1.3 and 4.2 mm (worst
-    axis) in 2 of 3 runs here, but once 19 cm; with sync 3.9-13 mm in 3 runs. So the sync stays on."""
+    sync, the thesis's arithmetic is flown (the printed Sign switch and the unfiltered HPC, filter_hz=None): the
+    flown form's 10 Hz filter on Gamma(t - tau) passes only 27 % of such a spike (without sync it flew the circle
+    at 1.3 and 4.2 mm (worst axis) in 2 of 3 runs here, but once 19 cm; with sync 3.9-13 mm in 3 runs), and the
+    flown tanh switch with the unfiltered HPC flew it at 0.5 mm without sync (2026-12-21): what the sync buys
+    the flown form is not shown here."""
     sim, port = start_offboard_sim(tmp_path, tag=f"sim-{sync}")
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", telemetry=False,
-                        measurement_sync=sync, controller_options={} if sync else {"filter_hz": None})
+                        measurement_sync=sync,
+                        controller_options={} if sync else {"filter_hz": None, "switch": "sign"})
     svc = OffboardService(cfg)
     try:
         svc.start()
