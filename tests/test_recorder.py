@@ -225,7 +225,8 @@ def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
     assert abs(tb[-1] - ta[-1]) <= 0.05 * ta[-1]
     display = [m for m in read_messages(out, tolerate_truncation=False) if "/display/" in m[0]]
     assert display and len(display) == stats.display_copies
-    per_topic_hz = max(sum(1 for m in display if m[0].endswith(t)) for t in ("state", "errors")) / tb[-1]
+    # n copies throttled at 30 Hz span n - 1 intervals: at 4x the replay lasts 0.5 s, and n / span read 32.4 Hz
+    per_topic_hz = max(sum(1 for m in display if m[0].endswith(t)) - 1 for t in ("state", "errors")) / tb[-1]
     assert 20.0 <= per_topic_hz <= 32.0                             # 30 Hz per topic in replay time, as live
 
 
