@@ -5,14 +5,17 @@ process, the service in this process, SCHED_FIFO as `quadstation up` asks), hpc-
 the switch and in the 2 s before it, and the mission's RMS.
 
     python3 -m uv run python benchmarks/switch_bump.py [--to tluc-erlsm] [--blend 0.25] [--sine]
-        [--switch auto|sign|tanh|sat] [--runs 2]
+        [--switch auto|sign|tanh|sat] [--option filter_hz=null ...] [--runs 2]
 
---sine turns the thesis sine (2 %, 1 Hz) on right after the switch, as the test did before 2026-12-21.
+--sine turns the thesis sine (2 %, 1 Hz) on right after the switch, as the test did before 2026-12-21. --option
+key=json is a builder override for both stacks (ServiceConfig.controller_options), e.g. filter_hz=null for the
+unfiltered HPC and TLUC.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
 
@@ -24,16 +27,19 @@ from offboard.flight import MissionThread
 from offboard.service import OffboardService, ServiceConfig
 from sim_bridge.process import start_offboard_sim
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from liftoff_jitter import parse_opt  # noqa: E402
+
 WINDOW = 0.5       # s after the switch
 BEFORE = 2.0       # s before it
 
 
-def run(to: str, blend: float, sine: bool, switch: str) -> dict:
+def run(to: str, blend: float, sine: bool, switch: str, options: dict) -> dict:
     with tempfile.TemporaryDirectory(prefix="switch-bump-") as tmp:
         sim, port = start_offboard_sim(Path(tmp), "--realtime-priority", str(SIM_PRIORITY))
         svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm",
                                             keep_log=True, telemetry=False, realtime_priority=LOOP_PRIORITY,
-                                            switch=switch, switch_blend=blend))
+                                            switch=switch, switch_blend=blend, controller_options=options))
         try:
             svc.start()
             flight = MissionThread(svc, "circle", duration=14.0)
@@ -66,10 +72,12 @@ def main() -> None:
     ap.add_argument("--blend", type=float, default=0.25, help="switch_blend s (0: no blend)")
     ap.add_argument("--sine", action="store_true")
     ap.add_argument("--switch", default="auto", choices=SWITCH_CHOICES)
+    ap.add_argument("--option", action="append", default=[], help="builder override key=json (repeatable)")
     ap.add_argument("--runs", type=int, default=2)
     a = ap.parse_args()
+    options = dict(parse_opt(o) for o in a.option)
     for i in range(a.runs):
-        r = run(a.to, a.blend, a.sine, a.switch)
+        r = run(a.to, a.blend, a.sine, a.switch, options)
         print(f"run {i}: |du| max after {np.array2string(r['after'], precision=5)} (largest {r['at']:.3f} s after "
               f"the switch), before {np.array2string(r['before'], precision=5)}; RMS x/y/z "
               f"{'/'.join(f'{v:.2f}' for v in r['rms_mm'])} mm{'' if r['completed'] else ' NOT COMPLETED'}",
