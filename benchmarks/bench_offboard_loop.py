@@ -21,11 +21,11 @@ import time
 from pathlib import Path
 
 from offboard.service import OffboardService, ServiceConfig
-from sim_bridge.process import SimProcess, free_udp_port
+from sim_bridge.process import SimProcess, free_port
 
 
 def run(rate: float, duration: float, controller: str, telemetry: bool = True) -> dict:
-    port = free_udp_port()
+    port = free_port()
     with tempfile.TemporaryDirectory() as tmp:
         sim = SimProcess(["--api-port", str(port), "--gcs-port", "none", "--api-local-port", "0",
                           "--gcs-local-port", "0", "--rate", f"{rate:g}", "--quiet"], Path(tmp), duration + 120)

@@ -335,13 +335,13 @@ def run_case(mode: str, vehicles: int, seconds: float, workdir: Path, express: b
     ProcessPublishers; processes in router mode only: a fleet meets at a router), the probe and the recorder."""
     from gcs.realtime import cpu_times, steal_percent
     from gcs.telemetry.recorder import read_messages
-    from sim_bridge.process import free_udp_port, quadstation_command, terminate
+    from sim_bridge.process import free_port, quadstation_command, terminate
 
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {', '.join(LAYOUTS)}, got {layout!r}")
     if layout == "processes" and mode != "router":
         raise ValueError("the processes layout runs through a router (a fleet meets at one): use --modes router")
-    port = free_udp_port()
+    port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     names = [f"b{i + 1}" for i in range(vehicles)]
     procs = []

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from browser import VIEWPORT, open_browser, open_page  # noqa: E402
 
-from sim_bridge.process import free_udp_port, quadstation_command, terminate  # noqa: E402
+from sim_bridge.process import free_port, quadstation_command, terminate  # noqa: E402
 from web.server import GroundStation  # noqa: E402
 
 # counts requestAnimationFrame callbacks: the frames the tab rendered
@@ -56,13 +56,13 @@ def main(argv=None) -> int:
         os.environ["QUADSTATION_BROWSER_NICE"] = str(args.browser_nice)
         import browser as browser_module
         browser_module.BROWSER_NICE = args.browser_nice
-    api, endpoint = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}"
+    api, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
     up = subprocess.Popen([*quadstation_command(), "up", "--no-web", "--mission", "hover", "--api-port", str(api),
                            "--zenoh-listen", endpoint, "--name", "b1", "--quiet"],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ})
     gs = None
     try:
-        gs = GroundStation(port=free_udp_port(), zenoh_connect=endpoint)
+        gs = GroundStation(port=free_port(), zenoh_connect=endpoint)
         end = time.monotonic() + 60
         while time.monotonic() < end and "b1" not in gs.fleet.names():
             time.sleep(0.2)

@@ -355,12 +355,12 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
     from offboard.sim_perturbations import perturbation_params
-    from sim_bridge.process import SimProcess, free_udp_port
+    from sim_bridge.process import SimProcess, free_port
 
     params = {"SIM_SEED": seed}
     for name, p in perturbations:
         params.update(perturbation_params(name, p))
-    port = free_udp_port()
+    port = free_port()
     sim_args = ["--api-port", str(port), "--gcs-port", "none", "--api-local-port", "0", "--gcs-local-port", "0",
                 "--vehicle", str(vehicle), "--seed", str(seed), "--rate", f"{min(rate, 1000.0):g}", "--quiet"]
     sim_args += [a for k, v in params.items() for a in ("--param", f"{k}={v:g}")]

@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
+import random
 import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from gcs.tlog import frame_length
@@ -18,11 +21,45 @@ ROOT = Path(__file__).resolve().parents[1]
 _SERIAL = itertools.count()
 
 
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+_LOWEST_PORT = 10000
+_handed_out: set[int] = set()
+_port_rng = random.Random(os.getpid() ^ time.monotonic_ns())
+
+
+def _ephemeral_low() -> int:
+    """The lowest port the kernel hands out on its own (bind to 0, outgoing connects); Linux's default 32768."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def _bindable(port: int) -> bool:
+    for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+        with socket.socket(socket.AF_INET, kind) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def free_port() -> int:
+    """A port on 127.0.0.1 free for both TCP and UDP a moment ago, for a child process (or a zenoh endpoint)
+    to listen on. It is chosen below the kernel's ephemeral range and never twice in one process: a port taken
+    from bind(0) is ephemeral, and an outgoing connection (zenoh opens many) can take it before the child
+    binds it; a fresh-clone CI run saw zenoh fail with "Address already in use" that way."""
+    high = _ephemeral_low()
+    if high - _LOWEST_PORT < 1000:                     # an unusual range: fall back to the kernel's choice
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", 0))
+            return s.getsockname()[1]
+    for _ in range(1000):                              # bounded: a full host is reported, not spun on
+        port = _port_rng.randrange(_LOWEST_PORT, high)
+        if port not in _handed_out and _bindable(port):
+            _handed_out.add(port)
+            return port
+    raise RuntimeError(f"no free port on 127.0.0.1 in {_LOWEST_PORT}-{high - 1} after 1000 tries")
 
 
 def quadstation_command() -> list[str]:
@@ -119,7 +156,7 @@ def start_offboard_sim(workdir: Path, *extra: str, gcs_port: int | None = None, 
     """One `quadstation sim` for an offboard service on loopback: its API on a free port (returned, for
     udpin://127.0.0.1:PORT), the local ports the system picks, quiet, no GCS port unless gcs_port; extra: more sim
     arguments (e.g. --realtime-priority 30)."""
-    port = free_udp_port()
+    port = free_port()
     args = ["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--quiet",
             "--gcs-port", str(gcs_port) if gcs_port else "none", *extra]
     return SimProcess(args, workdir, limit_s=limit_s, tag=tag), port

@@ -3,8 +3,6 @@ slider and a uPlot chart, checked on both sides (what the browser shows and what
 
 from __future__ import annotations
 
-import socket
-
 import numpy as np
 import viser
 import viser.uplot
@@ -25,11 +23,7 @@ from browser import (
 )
 from playwright.sync_api import expect
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from sim_bridge.process import free_port
 
 
 def _curves(freq: float, n: int = 200) -> tuple[np.ndarray, ...]:

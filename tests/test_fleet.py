@@ -16,7 +16,7 @@ import pytest
 from gcs.telemetry.recorder import read_messages
 from gcs.telemetry.schemas import decode
 from gcs.tlog import read_tlog
-from sim_bridge.process import free_udp_port, quadstation_command, terminate
+from sim_bridge.process import free_port, quadstation_command, terminate
 from web.server import GroundStation
 
 # two vehicles: on CI's 2 cores three services, a three-vehicle sim, the recorder, the router and this test's web
@@ -28,19 +28,19 @@ NAMES = [f"v{i + 1}" for i in range(N)]
 
 @pytest.mark.realtime
 def test_up_flies_a_fleet_on_one_recording_and_one_web_view(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     mcap = tmp_path / "fleet.mcap"
     out_path = tmp_path / "up.out"
     out = out_path.open("w")
     proc = subprocess.Popen([*quadstation_command(), "up", "--vehicles", str(N), "--mission", "hover", "--no-web",
-                             "--api-port", str(free_udp_port()), "--zenoh-listen", endpoint, "--record", str(mcap),
+                             "--api-port", str(free_port()), "--zenoh-listen", endpoint, "--record", str(mcap),
                              "--duration", "1"], stdout=out, stderr=subprocess.STDOUT)
     seen_homes: dict = {}
     gs = None
     try:
         # the web view at once, as an operator's page would be: its zenoh client joins the fleet's router as soon
         # as that opens, while the vehicles' services start (they fly only once up says go)
-        gs = GroundStation(zenoh_connect=endpoint, port=free_udp_port())
+        gs = GroundStation(zenoh_connect=endpoint, port=free_port())
         end = time.monotonic() + 60
         while time.monotonic() < end and len(seen_homes) < N:
             time.sleep(0.2)

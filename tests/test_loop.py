@@ -90,7 +90,9 @@ def test_stats_shape_and_stage_times():
     s = loop.run(duration=0.6)
     assert set(s) >= {"rate_hz", "achieved_hz", "ticks", "window", "jitter_ms", "max_jitter_ms",
                       "missed_deadlines", "skipped_periods", "missed_fraction", "compute_ms", "values_ms"}
-    assert s["window"] == 50 and s["ticks"] == 60
+    # 60 deadlines in 0.6 s at 100 Hz: each either ran or was counted skipped (a host that stalls the
+    # process for a period skips one; CI saw 59 + 1)
+    assert s["window"] == 50 and s["ticks"] + s["skipped_periods"] == 60 and s["ticks"] >= 30
     assert set(s["compute_ms"]) == {"controller", "adapter", "total"}
     for v in list(s["compute_ms"].values()) + [s["jitter_ms"]] + list(s["values_ms"].values()):
         assert set(v) == {"p50", "p99", "max"} and all(math.isfinite(x) for x in v.values())

@@ -373,7 +373,7 @@ def test_poll_driven_retry_timing_without_network():
 
 
 # --- MAVSDK's Mission plugin ---------------------------------------------------------------------------------------
-def _free_udp_port() -> int:
+def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -386,7 +386,7 @@ def test_mavsdk_mission_upload_download_current_clear():
     from mavsdk.plugins.mission import MissionItem as SdkItem
     from mavsdk.plugins.mission import MissionPlan
 
-    port = _free_udp_port()
+    port = _free_port()
     made = {}
 
     def make(send):

@@ -371,7 +371,7 @@ def test_changes_made_elsewhere_are_announced(rig):
 
 
 # --- MAVSDK -----------------------------------------------------------------------------------------------------
-def _free_udp_port() -> int:
+def _free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -384,7 +384,7 @@ def test_mavsdk_reads_and_sets_int32_and_float_params():
 
     settings = SimSettings()
     settings.set("SIM_SINE_MASK", 9)
-    port = _free_udp_port()
+    port = _free_port()
     servers = {}
 
     def make(send):

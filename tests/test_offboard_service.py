@@ -21,12 +21,12 @@ from gcs.telemetry.session import open_session
 from offboard.flight import MissionThread, fly_mission
 from offboard.service import ConfigError, OffboardService, ServiceConfig
 from offboard.service_cli import offboard_main, trial_main
-from sim_bridge.process import free_udp_port, quadstation_command, start_offboard_sim, terminate
+from sim_bridge.process import free_port, quadstation_command, start_offboard_sim, terminate
 
 
 # --- bad input: clear errors, non-zero exits ----------------------------------------------------------------------
 def test_bad_config_unknown_controller_and_malformed_mission_exit_2(tmp_path, capsys):
-    url = f"udpin://127.0.0.1:{free_udp_port()}"
+    url = f"udpin://127.0.0.1:{free_port()}"
     assert offboard_main(["--connect", url, "--controller", "nope", "--mission", "circle"]) == 2
     err = capsys.readouterr().err
     assert "unknown controller 'nope'" in err and "hpc-erlsm" in err
@@ -57,7 +57,7 @@ def test_bad_config_unknown_controller_and_malformed_mission_exit_2(tmp_path, ca
 
 
 def test_no_vehicle_is_a_clear_failure_exit_1(capsys):
-    url = f"udpin://127.0.0.1:{free_udp_port()}"
+    url = f"udpin://127.0.0.1:{free_port()}"
     t0 = time.monotonic()
     assert offboard_main(["--connect", url, "--mission", "circle", "--vehicle-timeout", "0.5", "--no-telemetry"]) == 1
     assert time.monotonic() - t0 < 5.0
@@ -73,7 +73,7 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
     # scheduled as `quadstation up` and `trial` schedule them by default (SCHED_FIFO, docs/offboard-loop.md):
     # at normal priority on a VM whose idle vCPU wakes up to 1 ms late, this flight went 0.38 m off in x
     sim, port = start_offboard_sim(tmp_path, "--realtime-priority", str(SIM_PRIORITY))
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", name="rt1", keep_log=True,
                         zenoh_listen=endpoint, realtime_priority=LOOP_PRIORITY)
     svc = OffboardService(cfg)
@@ -170,7 +170,7 @@ def test_pause_resume_and_return_over_zenoh(tmp_path):
     status says paused (with the battery); cmd/return: refused on the ground with the reason, in the air the
     vehicle's own RTL takes it home from 2 m away and lands it, and it disarms."""
     sim, port = start_offboard_sim(tmp_path)
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", name="rtl1",
                                         zenoh_listen=endpoint))
     session = None
@@ -354,7 +354,7 @@ def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
 # --- quadstation up --------------------------------------------------------------------------------------------
 @pytest.mark.realtime
 def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
-    api, endpoint = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}"
+    api, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
     out_path = tmp_path / "up.out"
     out = out_path.open("w")
     proc = subprocess.Popen([*quadstation_command(), "up", "--mission", "hover", "--api-port", str(api),

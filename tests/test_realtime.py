@@ -17,7 +17,7 @@ import pytest
 
 from gcs.realtime import check_priority, cpu_times, current_policy, request_realtime, steal_percent
 from offboard.loop import FixedRateLoop
-from sim_bridge.process import ROOT, free_udp_port, quadstation_command
+from sim_bridge.process import ROOT, free_port, quadstation_command
 
 
 def _may_have_realtime(priority: int) -> bool:
@@ -89,7 +89,7 @@ def test_refused_real_time_is_reported_and_the_loop_still_runs():
 
 def test_the_sim_says_when_real_time_is_refused_even_when_quiet():
     out = subprocess.run([*_without_sys_nice(), *quadstation_command(), "sim", "--realtime-priority", "30",
-                          "--gcs-port", "off", "--api-port", str(free_udp_port()),
+                          "--gcs-port", "off", "--api-port", str(free_port()),
                           "--api-local-port", "0", "--duration", "0.5", "--quiet"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

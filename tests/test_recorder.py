@@ -22,7 +22,7 @@ from gcs.telemetry.recorder import McapRecorder, json_schema, read_messages, sch
 from gcs.telemetry.schemas import SCHEMAS, ErrorsMsg, EventMsg, LoopMsg, StateMsg, StatusMsg, decode, encode
 from gcs.telemetry.session import open_session
 from gcs.tlog import read_tlog
-from sim_bridge.process import free_udp_port, quadstation_command, terminate
+from sim_bridge.process import free_port, quadstation_command, terminate
 
 
 def _publish(pub: TelemetryPublisher, seconds: float, rate: float = 200.0, t0: float = 10.0) -> int:
@@ -44,7 +44,7 @@ def _publish(pub: TelemetryPublisher, seconds: float, rate: float = 200.0, t0: f
 @contextmanager
 def _publisher_and_recorder_sessions():
     """A publisher's session listening on a fresh loopback endpoint and a recorder's session joined to it."""
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     pub_session = open_session("peer", listen=endpoint)
     rec_session = open_session("peer", connect=endpoint)
     try:
@@ -100,7 +100,7 @@ def test_every_published_sample_is_in_the_mcap_with_its_schema_and_times(tmp_pat
 
 
 def test_a_recording_killed_mid_flight_reads_to_its_last_complete_chunk(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     pub_session = open_session("peer", listen=endpoint)
     path = tmp_path / "cut.mcap"
     proc = subprocess.Popen([*quadstation_command(), "record", "--out", str(path), "--zenoh-connect", endpoint],
@@ -199,7 +199,7 @@ def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
     from gcs.telemetry.replay import replay
 
     src, counts = _record_flight(tmp_path)
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     play_session = open_session("peer", listen=endpoint)
     rec_session = open_session("peer", connect=endpoint)
     out = tmp_path / "again.mcap"
@@ -248,7 +248,7 @@ def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
     from offboard.service_cli import run_trial
     from offboard.telemetry_out import RunningRms  # noqa: F401 - the rule the report's "mission" row follows
 
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_session = open_session("peer", listen=endpoint)
     path = tmp_path / "trial.mcap"
     try:

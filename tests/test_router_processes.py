@@ -11,7 +11,7 @@ import time
 
 from gcs.telemetry.bus import CommandClient
 from gcs.telemetry.session import open_session
-from sim_bridge.process import SimProcess, free_udp_port, quadstation_command, terminate
+from sim_bridge.process import SimProcess, free_port, quadstation_command, terminate
 
 
 def _monitor(endpoint: str) -> str:
@@ -22,11 +22,11 @@ def _monitor(endpoint: str) -> str:
 
 
 def test_router_service_and_monitor_meet_only_through_the_router(tmp_path):
-    router_ep = f"tcp/127.0.0.1:{free_udp_port()}"
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     router = subprocess.Popen([*quadstation_command(), "router", "--listen", router_ep], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
-    port = free_udp_port()
+    port = free_port()
     sim = SimProcess(["--api-port", str(port), "--api-local-port", "0", "--gcs-local-port", "0", "--gcs-port",
                       "none", "--quiet"], tmp_path, limit_s=300.0, tag="sim")
     svc_log = (tmp_path / "svc.out").open("w")

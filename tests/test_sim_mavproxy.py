@@ -39,7 +39,7 @@ from pathlib import Path
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim_bridge.process import SimProcess, free_udp_port, iter_frames, terminate  # noqa: E402
+from sim_bridge.process import SimProcess, free_port, iter_frames, terminate  # noqa: E402
 from sim_bridge.settings import PARAM_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,8 +210,8 @@ REQUIRED_OUTPUT = (
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     workdir = tmp_path_factory.mktemp("sim_mavproxy")
-    gcs_port = free_udp_port()
-    listener = HeartbeatListener(free_udp_port())
+    gcs_port = free_port()
+    listener = HeartbeatListener(free_port())
     api_port = listener.sock.getsockname()[1]
     sim = SimProcess(["--gcs-port", str(gcs_port), "--api-port", str(api_port), "--gcs-local-port", "0",
                       "--api-local-port", "0", "--param", f"COM_OF_LOSS_T={OF_LOSS_T}"], workdir, SIM_WALL_LIMIT)

@@ -38,7 +38,7 @@ from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw  # noq
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync  # noqa: E402
 
-from sim_bridge.process import SimProcess, free_udp_port  # noqa: E402
+from sim_bridge.process import SimProcess, free_port  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 HOME = (47.397742, 8.545594, 488.0)          # the simulator's default home (PX4 SITL's)
@@ -204,7 +204,7 @@ class Drone:
 
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
-    api_port = free_udp_port()
+    api_port = free_port()
     workdir = tmp_path_factory.mktemp("sim_mavsdk")
     proc = SimProcess(["--gcs-port", "off", "--api-port", str(api_port), "--api-local-port", "0"], workdir,
                       SIM_WALL_LIMIT)

@@ -22,12 +22,7 @@ from gcs.telemetry.bus import (
 from gcs.telemetry.monitor import Monitor, router_main
 from gcs.telemetry.monitor import main as monitor_main
 from gcs.telemetry.session import make_config, open_session, run_router
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from sim_bridge.process import free_port
 
 
 def wait_for(cond, timeout: float = 5.0, step: float = 0.01) -> bool:

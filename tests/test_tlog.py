@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as M
 
 from gcs.link import connect
 from gcs.tlog import TlogTap, TlogWriter, count_records, read_tlog, record
-from sim_bridge.process import free_udp_port
+from sim_bridge.process import free_port
 from sim_bridge.server import SimConfig, SimServer
 
 
@@ -86,7 +86,7 @@ def test_a_full_tap_counts_what_it_refuses():
 
 
 def test_a_tap_on_a_real_link_records_both_directions_and_mavlogdump_reads_it(tmp_path):
-    port = free_udp_port()
+    port = free_port()
     sim = SimServer(SimConfig(gcs_port=None, api_port=None, tcp_port=port)).start()
     path = tmp_path / "link.tlog"
     try:

@@ -30,7 +30,7 @@ from gcs.telemetry.bus import TelemetryPublisher, TelemetrySubscriber
 from gcs.telemetry.schemas import PlanMsg, StateMsg
 from gcs.telemetry.session import open_session
 from offboard.model.vehicle import load_vehicle
-from sim_bridge.process import free_udp_port, quadstation_command, terminate
+from sim_bridge.process import free_port, quadstation_command, terminate
 from web.frames import attitude_to_viser_wxyz, ned_to_viser
 from web.server import GroundStation
 
@@ -71,16 +71,16 @@ def test_ned_to_viser_positions_and_attitudes():
 
 def test_binding_beyond_loopback_needs_the_flag():
     with pytest.raises(ValueError, match="--allow-remote"):
-        GroundStation(host="0.0.0.0", port=free_udp_port(), zenoh_connect=None)
+        GroundStation(host="0.0.0.0", port=free_port(), zenoh_connect=None)
 
 
 def test_the_plan_topic_draws_path_waypoints_and_geofence():
     """A vehicle's plan (quad/<v>/plan, published by the service) reaches the page's scene over a real zenoh
     session: its path as line segments, its waypoints as spheres, its geofence as a wireframe box, each in the
     viser frame (NED -> x north, y west, z up), redrawn only when the plan changes."""
-    endpoint = f"tcp/127.0.0.1:{free_udp_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     pub_session = open_session("peer", listen=endpoint)
-    gs = GroundStation(port=free_udp_port(), zenoh_connect=endpoint)
+    gs = GroundStation(port=free_port(), zenoh_connect=endpoint)
     try:
         pub = TelemetryPublisher(pub_session, "p1")
         plan = PlanMsg(t=1.0, kind="mission", name="square", path=[[0, 0, -1], [1, 0, -1], [1, 2, -1]],
@@ -115,7 +115,7 @@ def sine_expected(frac: float = 0.05) -> np.ndarray:
 @pytest.mark.realtime
 def test_operator_flies_the_circle_from_the_browser(tmp_path):
     ARTIFACTS.mkdir(exist_ok=True)
-    api, endpoint, web_port = free_udp_port(), f"tcp/127.0.0.1:{free_udp_port()}", free_udp_port()
+    api, endpoint, web_port = free_port(), f"tcp/127.0.0.1:{free_port()}", free_port()
     out_path = tmp_path / "up.out"
     out = out_path.open("w")
     proc = subprocess.Popen([*quadstation_command(), "up", "--mission", "none", "--api-port", str(api),
