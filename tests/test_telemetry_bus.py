@@ -7,6 +7,7 @@ import socket
 import threading
 import time
 
+import numpy as np
 import pytest
 import zenoh
 
@@ -18,6 +19,7 @@ from gcs.telemetry.bus import (
     CommandUnavailable,
     TelemetryPublisher,
     TelemetrySubscriber,
+    display_due,
 )
 from gcs.telemetry.monitor import Monitor, router_main
 from gcs.telemetry.monitor import main as monitor_main
@@ -102,6 +104,20 @@ def test_publish_subscribe_every_topic(peers):
         sub.close()
 
 
+def test_display_due_grid_and_stalls():
+    period = 1.0 / 30.0
+    last: dict[str, float] = {}
+    steady = [k * 0.005 for k in range(2001)]                  # 10 s of a 200 Hz stream
+    sent = [t for t in steady if display_due(last, "state", t, period)]
+    assert len(sent) == 301                                    # exactly 30 Hz on a steady stream (+ the first)
+    last.clear()
+    stalled = [t for t in steady if not 1.0 <= t % 2.0 < 1.025]  # a 25 ms stall every 2 s, then on time
+    sent = [t for t in stalled if display_due(last, "state", t, period)]
+    gaps = np.diff(sent)
+    assert gaps.min() >= 0.75 * period - 1e-12 and len(sent) >= 290
+    assert all(display_due(last, "events", 10.0, period) for _ in range(3))   # events: every one
+
+
 def test_display_copy_is_decimated(peers):
     a, b, _ = peers
     full, display = [], []
@@ -114,7 +130,7 @@ def test_display_copy_is_decimated(peers):
         t0 = time.monotonic()
         i = 0
         while (now := time.monotonic()) - t0 < duration:  # a 200 Hz loop on absolute deadlines
-            pub.publish("state", sc.StateMsg(t=now - t0, X=[0.0] * 6, Xdot=[0.0] * 6))
+            pub.publish("state", sc.StateMsg(t=now - t0, X=[0.0] * 6, Xdot=[0.0] * 6), now=now)
             i += 1
             time.sleep(max(0.0, t0 + i * period - time.monotonic()))
         elapsed = time.monotonic() - t0
@@ -125,7 +141,7 @@ def test_display_copy_is_decimated(peers):
         assert len(display) <= 30.0 * elapsed + 1, rate
         assert len(display) >= 20.0 * elapsed, rate  # and the display copy is not starved
         gaps = [q.t - p.t for p, q in zip(display, display[1:], strict=False)]
-        assert min(gaps) >= 1.0 / 30.0 - 0.006  # no two display samples closer than a period (one tick slack)
+        assert min(gaps) >= 0.75 / 30.0 - 1e-9  # never closer than 3/4 period, a stalled loop included
     finally:
         pub.close()
         s1.close()

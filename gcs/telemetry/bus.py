@@ -59,10 +59,12 @@ _JSON = zenoh.Encoding.APPLICATION_JSON
 def display_due(last: dict[str, float], topic: str, now: float, period: float) -> bool:
     """Whether `topic`'s sample at `now` also goes to the display key (at most 1/period per topic; `events`
     always), updating `last`. The copy time advances on the period grid, not to `now`, so a steady stream gives
-    exactly 1/period."""
+    exactly 1/period; a copy more than a quarter period late re-anchors the grid, so no two copies are ever
+    closer than 3/4 of a period (a stalled publisher catching up does not send a burst: fresh-clone CI saw two
+    copies 11 ms apart at 30 Hz when the grid alone decided)."""
     prev = last.get(topic)
     if topic == "events" or prev is None or now - prev >= period:
-        last[topic] = now if prev is None or now - prev >= 2.0 * period else prev + period
+        last[topic] = now if prev is None else max(prev + period, now - 0.25 * period)
         return True
     return False
 
