@@ -2,11 +2,11 @@
 kernels loaded once before any test, and the `realtime` marker.
 
 `realtime` marks a test that flies against the wall clock (a fixed-rate loop, a simulated vehicle in real time,
-a browser). On a shared VM the host can stop a guest for long enough to fail it whatever the code does: in one
-CI run here the test process stalled over 0.8 s, and the host stole 68 s of CPU time in 40 minutes. Such a test
-runs up to twice more after a failure (pytest-rerunfailures; a failure that repeats fails), bounds unchanged,
-and each attempt's report says how much CPU time the host stole meanwhile (/proc/stat), so a rerun can be told
-from a bug."""
+a browser, a replay's timing, a protocol's timeouts). On a shared VM the host can stop a guest for long enough
+to fail it whatever the code does: in one CI run here the test process stalled over 0.8 s, and the host stole
+68 s of CPU time in 40 minutes. Such a test runs up to twice more after a failure (pytest-rerunfailures; a
+failure that repeats fails), bounds unchanged, and each attempt's report says how much CPU time the host stole
+meanwhile (/proc/stat), so a rerun can be told from a bug. The summary names the reruns (-raR)."""
 
 import time
 

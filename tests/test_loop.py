@@ -104,6 +104,7 @@ def test_stats_shape_and_stage_times():
     assert empty["ticks"] == 0 and math.isnan(empty["achieved_hz"]) and empty["missed_fraction"] == 0.0
 
 
+@pytest.mark.realtime
 def test_start_stop_thread_stop_event_and_errors():
     count = [0]
 
@@ -115,9 +116,12 @@ def test_start_stop_thread_stop_event_and_errors():
     time.sleep(0.3)
     t = time.monotonic()
     loop.stop()
-    assert time.monotonic() - t < 0.1 and not loop.running
-    n = count[0]
-    assert abs(n - 200.0 * (t - t_start)) <= 5                 # 200 Hz for as long as it ran
+    t_stopped = time.monotonic()
+    assert t_stopped - t < 0.1 and not loop.running
+    n, s = count[0], loop.stats()
+    # 200 Hz for as long as it ran: every period ran or was counted skipped (a stalled host skips some)
+    assert s["ticks"] == n and n >= 30
+    assert 200.0 * (t - t_start) - 5 <= n + s["skipped_periods"] <= 200.0 * (t_stopped - t_start) + 1
     time.sleep(0.05)
     assert count[0] == n                                       # really stopped
     # a slow rate still stops promptly (long sleeps are chunked)
@@ -132,7 +136,7 @@ def test_start_stop_thread_stop_event_and_errors():
     t = time.monotonic()
     s = FixedRateLoop(100.0, step).run(stop_event=ev)
     elapsed = time.monotonic() - t
-    assert 0.15 < elapsed < 0.6 and abs(s["ticks"] - 100.0 * elapsed) <= 3
+    assert 0.15 < elapsed < 0.6 and abs(s["ticks"] + s["skipped_periods"] - 100.0 * elapsed) <= 3
     assert FixedRateLoop(100.0, step).run(max_ticks=7)["ticks"] == 7
 
     # a step that raises: run() propagates, a thread keeps it in .error

@@ -124,6 +124,7 @@ def uploaded(rig, specs=None):
 
 
 # --- upload ---------------------------------------------------------------------------------------------------
+@pytest.mark.realtime
 def test_upload_with_a_dropped_request_is_retried(rig):
     specs = square_mission()
     ack, requests = upload(rig.conn, specs, ignore_first=frozenset({0, 3}))
@@ -158,6 +159,7 @@ def test_final_item_repeated_after_the_ack_is_acked_again(rig):
     assert ack is not None and ack.type == ACK.MAV_MISSION_ACCEPTED and len(rig.changes) == 1
 
 
+@pytest.mark.realtime
 def test_request_retries_run_out(rig):
     rig.server.retries = 2
     rig.conn.mav.mission_count_send(1, 1, 3, 0)

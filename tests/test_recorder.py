@@ -192,6 +192,7 @@ def _record_flight(tmp_path, seconds: float = 2.0) -> tuple[Path, dict]:
 
 
 @pytest.mark.parametrize("speed", [1.0, 4.0])
+@pytest.mark.realtime
 def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
     """A recording replayed on zenoh and recorded again: the same messages, key by key, in the same order, and
     the same spacing divided by the speed (each message within 30 ms of its due time, the span within 5 %);

@@ -118,6 +118,7 @@ def test_display_due_grid_and_stalls():
     assert all(display_due(last, "events", 10.0, period) for _ in range(3))   # events: every one
 
 
+@pytest.mark.realtime
 def test_display_copy_is_decimated(peers):
     a, b, _ = peers
     full, display = [], []
