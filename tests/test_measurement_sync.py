@@ -4,8 +4,9 @@ Over a real-time link two things go wrong that never happen offline: a setpoint 
 control step (the vehicle holds the previous one a period longer), and a period starts before the newest
 measurement arrived. HPC, TLUC and TDE pair the measured acceleration of each period with its input ((3.11),
 (3.13)); paired with the wrong input, or with a zero-length interval, the error is fed back as a perturbation.
-These offline flights impose both at a known rate against the truth plant and fly hpc-erlsm with and without
-the corrections the service makes; tests/test_offboard_service.py flies the same over MAVLink."""
+These offline flights (sim_bridge.disturbed_flight) impose both at a known rate against the truth plant and
+fly hpc-erlsm with and without the corrections the service makes; tests/test_offboard_service.py flies the same
+over MAVLink."""
 
 from __future__ import annotations
 
@@ -15,52 +16,19 @@ import pytest
 from offboard.compensators.base import StepRecord
 from offboard.compensators.tde import DelayedPerturbation
 from offboard.controllers.registry import make_controller
+from offboard.controllers.switches import flown_options
 from offboard.model.dynamics import virtual_inputs
 from offboard.model.vehicle import load_vehicle
 from offboard.references.registry import make_reference
 from offboard.types import State
-from sim_bridge.plant import TruthPlant
+from sim_bridge.disturbed_flight import fly_disturbed
 
 RATE = 0.1          # a tenth of the periods disturbed: a loaded machine was measured at 1-2 %
 
 
 def _fly(kind: str, corrected: bool, seed: int, stack: str = "hpc-erlsm", duration: float = 10.0, **options):
-    """The circle with `kind` ("late": the setpoint of a disturbed period is applied a period late; "missed":
-    a disturbed period sees no new measurement). corrected: what the service does (applied_input for a late
-    setpoint; for a missed measurement, no law step, the last setpoint held, the next step stamped with its
-    measurement's time). options: the stack's (e.g. filter_hz). Returns the position RMS (m), or None if the
-    flight left 50 m."""
-    vehicle = load_vehicle("rolling-spider")
-    ctrl, ref = make_controller(stack, vehicle, **options), make_reference("circle")
-    plant = TruthPlant(vehicle, initial_state=np.r_[np.zeros(3), ref.start, np.zeros(6)])
-    rng = np.random.default_rng(seed)
-    dt = ctrl.dt
-    ctrl.reset(State(0.0, plant.X.copy(), plant.Xdot.copy()))
-    u_last = applied_prev = X = Xdot = None
-    t_meas, errors = 0.0, []
-    for k in range(int(round(duration / dt))):
-        t = k * dt
-        disturbed = rng.random() < RATE
-        if kind == "late":
-            X, Xdot, t_meas = plant.X.copy(), plant.Xdot.copy(), t
-            if corrected and u_last is not None and not np.array_equal(applied_prev, u_last):
-                ctrl.applied_input(applied_prev)
-            u = ctrl.step(State(t, X, Xdot), ref.sample(t)).u
-            applied = u_last if (disturbed and u_last is not None) else u
-            u_last = u
-        else:
-            fresh = X is None or not disturbed
-            if fresh:
-                X, Xdot, t_meas = plant.X.copy(), plant.Xdot.copy(), t
-            if fresh or not corrected:
-                u_last = ctrl.step(State(t_meas if corrected else t, X, Xdot), ref.sample(t)).u
-            applied = u_last
-        applied_prev = np.array(applied)
-        plant.step(applied, dt)
-        errors.append(plant.X[0, 3:6] - ref.sample(t + dt).pos)
-        if not np.all(np.isfinite(plant.X)) or np.abs(plant.X[0, 3:6]).max() > 50.0:
-            return None
-    return np.sqrt(np.mean(np.square(errors), axis=0))
+    """sim_bridge.disturbed_flight.fly_disturbed at RATE."""
+    return fly_disturbed(kind, corrected, seed, stack, duration, rate=RATE, **options)
 
 
 # The corrections against the HPC's unfiltered arithmetic (filter_hz=None, the printed form's): there each
@@ -88,13 +56,24 @@ def test_a_missed_measurement_costs_a_period_not_the_vehicle(seed):
 @pytest.mark.parametrize("seed", [1, 2])
 def test_the_flown_filter_keeps_hpc_on_the_circle_even_uncorrected(kind, seed):
     """The flown form's 10 Hz filter on Gamma(t - tau) (hpc.SOUND_FILTER_HZ) passes 27 % of a one-period spike:
-    10 % of the periods disturbed and nothing corrected, hpc-erlsm stays within millimetres (measured 0.5-3.7
-    mm); with the corrections 2-47 mm (the missed-measurement repeat does not help the filtered form)."""
+    10 % of the periods disturbed and nothing corrected, hpc-erlsm with the printed Sign stays within millimetres
+    (measured 0.5-3.7 mm); with the corrections 2-47 mm (with Sign the corrections do not help the filtered form;
+    with the flown tanh they cost nothing, the next test)."""
     for corrected in (False, True):
         rms = _fly(kind, corrected, seed)
         assert rms is not None and np.all(rms < 0.1), (corrected, rms)
         if not corrected:
             assert np.all(rms < 0.01), rms
+
+
+@pytest.mark.parametrize("kind", ["late", "missed"])
+def test_the_corrections_cost_the_flown_form_nothing(kind):
+    """What the service flies by default (tanh(S / 0.05) and the 10 Hz filter, switches.flown_options): with 10 %
+    of the periods disturbed it holds the circle as it does undisturbed (0.4 mm), corrected or not (measured
+    0.3-0.6 mm over seeds 1-4, benchmarks/sync_ab.py), so the service's corrections can stay on for every stack."""
+    for corrected in (False, True):
+        rms = _fly(kind, corrected, 3, **flown_options("hpc-erlsm"))
+        assert rms is not None and np.all(rms < 0.001), (corrected, rms)
 
 
 def test_the_undisturbed_flight_is_unchanged_bit_for_bit_by_a_matching_report():
