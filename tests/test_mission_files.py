@@ -12,6 +12,7 @@ from gcs.plan import PlanError
 from offboard.references.plan_mission import EARTH_RADIUS, plan_to_ned
 from offboard.references.registry import make_reference
 from offboard.references.waypoints import MISSION_DIR, PEAK_SPEED_FACTOR, WaypointError, WaypointPath
+from sim_bridge.mavlink.mission import MissionItem, to_local
 
 SQUARE_YAML = """\
 name: square
@@ -192,6 +193,15 @@ def test_plan_return_to_launch_skipped_items_and_refusals(tmp_path):
 
 def test_flat_earth_projection_scale():
     n, e = plan_to_ned(60.001, 10.001, 60.0, 10.0)
-    assert n == pytest.approx(6378137.0 * math.radians(0.001))
-    assert e == pytest.approx(6378137.0 * math.radians(0.001) * 0.5)
-    assert plan_to_ned(0.0, -179.9995, 0.0, 179.9995)[1] == pytest.approx(6378137.0 * math.radians(0.001))
+    assert n == pytest.approx(6371000.0 * math.radians(0.001))                 # PX4's sphere, the sim's
+    assert e == pytest.approx(6371000.0 * math.radians(0.001) * 0.5)
+    assert plan_to_ned(0.0, -179.9995, 0.0, 179.9995)[1] == pytest.approx(6371000.0 * math.radians(0.001))
+
+
+def test_a_plan_item_lands_where_the_vehicle_puts_it():
+    """The .plan flown offboard and the same item uploaded to the built-in vehicle: the same point, to the bit."""
+    home = (47.397742, 8.545594, 488.0)
+    for lat, lon in [(47.3978, 8.5457), (47.39, 8.55), (47.4501, 8.4123)]:
+        item = MissionItem(seq=0, frame=6, command=16, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=5.0)
+        n, e, _ = to_local(item, *home)
+        assert plan_to_ned(item.x * 1e-7, item.y * 1e-7, home[0], home[1]) == (n, e)

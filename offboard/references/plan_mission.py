@@ -15,15 +15,17 @@ first item that has a position (then AMSL altitudes cannot be converted and are 
 home on the ground, (0, 0, 0), at rest.
 
 Projection. North and east from latitude and longitude by the local flat-earth (equirectangular)
-approximation about home on a sphere of the WGS-84 equatorial radius R = 6378137 m:
+approximation about home, the built-in sim vehicle's own (sim_bridge.mavlink.mission.global_to_local: PX4's
+sphere, R = 6371000 m), so a .plan flown offboard and the same mission uploaded to the vehicle put every
+item at the same point:
     north = R * (lat - lat0),   east = R * cos(lat0) * wrap180(lon - lon0)      (angles in rad)
 Against great circles on that sphere the distance error within MAX_DISTANCE (10 km) is 0.03 % at 45 deg
 latitude, under 0.1 % below about 70 deg, 0.17 % at 80 deg (it grows linearly with distance). The sphere itself
-differs from the WGS-84 ellipsoid by more: north distances come out 0.67 % long at the equator, 0.17 % long
-at 45 deg, 0.3 % short near the poles; east distances are exact at the equator, 0.17 % short at 45 deg, 0.3 %
-short near the poles. The built-in sim vehicle and PX4 project with R = 6371000 m (sim_bridge.mavlink.mission),
-so a latitude/longitude lands 0.11 % farther from home here than there. All of this is far below GPS error at the
-few-metre scale of the missions flown here. Items farther than MAX_DISTANCE from home are refused.
+differs from the WGS-84 ellipsoid by more: north distances come out 0.56 % long at the equator, 0.06 % long at
+45 deg, 0.45 % short near the poles; east distances 0.11 % short at the equator, 0.28 % short at 45 deg, 0.45 %
+short near the poles. ArduPilot projects on R = 6378100 m: there a point lands 0.11 % farther from home. All of
+this is far below GPS error at the few-metre scale of the missions flown here. Items farther than MAX_DISTANCE
+from home are refused.
 
 Altitude: down = -(altitude above home): the altitude itself for MAV_FRAME_GLOBAL_RELATIVE_ALT(_INT) (3, 6),
 altitude AMSL minus home's for MAV_FRAME_GLOBAL(_INT) (0, 5). A positional item in any other frame
@@ -66,6 +68,7 @@ from gcs.plan import Plan, PlanError, read_plan
 from offboard.references.waypoints import PEAK_SPEED_FACTOR, WaypointError, WaypointPath
 from sim_bridge.mavlink.mission import (
     DO_CHANGE_SPEED,
+    EARTH_RADIUS,
     GLOBAL_FRAMES,
     NAV_DELAY,
     NAV_LAND,
@@ -75,12 +78,12 @@ from sim_bridge.mavlink.mission import (
     NAV_WAYPOINT,
     RELATIVE_ALT_FRAMES,
     MissionItem,
+    global_to_local,
 )
 
 __all__ = ["plan_reference", "mission_from_plan", "plan_to_ned", "PlanMissionError", "EARTH_RADIUS",
            "MAX_DISTANCE"]
 
-EARTH_RADIUS = 6378137.0             # m, WGS-84 equatorial radius (the flat-earth sphere)
 MAX_DISTANCE = 10_000.0              # m from home; farther items are refused
 SAME_POINT = 1e-3                    # m: consecutive positions closer than this are one knot
 TURN_RATE = math.radians(45.0)       # rad/s, peak yaw rate of a turn in place
@@ -104,18 +107,14 @@ def _frame_name(frame: int) -> str:
     return entry.name if entry is not None else str(frame)
 
 
-def _wrap180(deg: float) -> float:
-    return (deg + 180.0) % 360.0 - 180.0
-
-
 def _wrap_pi(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def plan_to_ned(lat: float, lon: float, home_lat: float, home_lon: float) -> tuple[float, float]:
-    """(north, east) in m of a latitude/longitude (deg) from home: flat earth about home, R = EARTH_RADIUS."""
-    north = EARTH_RADIUS * math.radians(lat - home_lat)
-    east = EARTH_RADIUS * math.cos(math.radians(home_lat)) * math.radians(_wrap180(lon - home_lon))
+    """(north, east) in m of a latitude/longitude (deg) from home: flat earth about home on the vehicle's sphere
+    (global_to_local, R = EARTH_RADIUS)."""
+    north, east, _ = global_to_local(lat, lon, 0.0, home_lat, home_lon, 0.0)
     return north, east
 
 
