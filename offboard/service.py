@@ -167,12 +167,18 @@ class PeriodLog:
     u: list = field(default_factory=list)
     in_mission: list = field(default_factory=list)
 
+    FIELDS = ("t", "X", "Xd", "u", "in_mission")
+
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(getattr(self, k)) for k in ("t", "X", "Xd", "u", "in_mission")}
+        """The log as arrays of equal length: the periods complete in every list. Safe while the loop runs: it
+        appends to each list in turn (t first), and the lists only grow, so the shortest length read is a
+        count of whole periods."""
+        n = min(len(getattr(self, k)) for k in self.FIELDS)
+        return {k: np.asarray(getattr(self, k)[:n]) for k in self.FIELDS}
 
     def mission_rms(self, t_from: float = 0.0) -> np.ndarray:
         """RMS per channel of the tracking error over the mission's periods from t_from s of mission on (NaN if
-        none). Read it once the loop has stopped: the loop appends to each list in turn."""
+        none)."""
         a = self.arrays()
         m = a["in_mission"].astype(bool)
         if not m.any():

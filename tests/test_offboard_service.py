@@ -19,7 +19,7 @@ from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
 from offboard.flight import MissionThread, fly_mission
-from offboard.service import ConfigError, OffboardService, ServiceConfig
+from offboard.service import ConfigError, OffboardService, PeriodLog, ServiceConfig
 from offboard.service_cli import offboard_main, trial_main
 from sim_bridge.process import free_port, quadstation_command, start_offboard_sim, terminate
 
@@ -395,3 +395,20 @@ def test_up_flies_and_ctrl_c_lands_and_stops_everything(tmp_path):
     assert mon.returncode == 0, mon.stderr
     row = next(line for line in mon.stdout.splitlines() if line.strip().startswith("upv"))
     assert "hpc-erlsm" in row and "OFFBOARD" in row, mon.stdout
+
+
+def test_the_period_log_reads_whole_periods_while_the_loop_appends():
+    """The loop appends a period to each list in turn; a read between two appends gets the whole periods only."""
+    lg = PeriodLog()
+    for k in range(3):
+        lg.t.append(k * 0.005)
+        lg.X.append(np.full(6, float(k)))
+        lg.Xd.append(np.zeros(6))
+        lg.u.append(np.zeros(4))
+        lg.in_mission.append(True)
+    lg.t.append(0.015)                                  # a fourth period half written
+    lg.X.append(np.full(6, 3.0))
+    a = lg.arrays()
+    assert {k: len(v) for k, v in a.items()} == dict.fromkeys(PeriodLog.FIELDS, 3)
+    assert a["X"].shape == (3, 6) and a["X"][-1, 0] == 2.0
+    assert np.allclose(lg.mission_rms(), np.sqrt(np.mean(np.square(np.arange(3.0)))) * np.r_[np.ones(6)])
