@@ -4,6 +4,7 @@ flight (docs/sim-parameters.md). Used by the service's `perturbation` command an
     perturbation_params("sine", {"frac": 0.05, "hz": 1.0})   -> {"SIM_SINE_FRAC": 0.05, "SIM_SINE_HZ": 1.0}
     clear_params()                                           -> every perturbation parameter at its default
     parse_perturbation("sine:frac=0.05,hz=1")                -> ("sine", {"frac": 0.05, "hz": 1.0})
+    perturbation_params("noise", {"pos": 0.001})            -> {"SIM_NOISE_ON": 1.0, "SIM_NOISE_POS": 0.001}
 """
 
 from __future__ import annotations
@@ -27,6 +28,11 @@ PERTURBATIONS: dict[str, dict[str, str]] = {
 # what a bare name means: the thesis's 5 % input sine at 1 Hz (Ch. 3.7), 1 m/s^2 at 5 Hz (6.47), ...
 BARE = {"sine": {"frac": 0.05}, "dcos": {"amp": 1.0}, "wind": {"n": 2.0}, "gust": {"std": 0.5},
         "payload": {"mass": 1.2}, "rotor": {"rotor": 1}, "noise": {"on": 1}, "latency": {"ms": 10.0}}
+# the fields that switch a perturbation on (its size); the others only shape it. Fields given without any of
+# these keep the bare value: "noise:pos=0.001" is noise on with 1 mm on positions, "sine:hz=2" the 5 % sine at
+# 2 Hz (these were silently off before: each size's default is 0)
+SIZES = {"sine": ("frac",), "dcos": ("amp",), "wind": ("n", "e", "d"), "gust": ("std",), "payload": ("mass",),
+         "rotor": ("rotor",), "noise": ("on",), "latency": ("ms",)}
 
 
 class PerturbationError(ValueError):
@@ -34,13 +40,14 @@ class PerturbationError(ValueError):
 
 
 def perturbation_params(name: str, params: dict | None = None) -> dict[str, float]:
-    """The SIM_* parameter values for perturbation `name` with fields `params` (defaults: BARE[name])."""
+    """The SIM_* parameter values for perturbation `name` with fields `params`; BARE[name] for its size unless
+    a size field (SIZES) is given."""
     if name not in PERTURBATIONS:
         raise PerturbationError(f"unknown perturbation {name!r}; known: {', '.join(PERTURBATIONS)}")
     fields = PERTURBATIONS[name]
     given = dict(params or {})
-    if not given:
-        given = dict(BARE[name])
+    if not any(f in given for f in SIZES[name]):
+        given = {**BARE[name], **given}
     out = {}
     for field, value in given.items():
         if field not in fields:
