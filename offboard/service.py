@@ -54,6 +54,7 @@ from offboard.autopilot import Autopilot, autopilot_for
 from offboard.controllers.registry import UnknownController, available, make_controller
 from offboard.controllers.switches import SWITCH_CHOICES, flown_options
 from offboard.flight_plan import FlightPlan
+from offboard.liftoff import LiftoffDetector
 from offboard.loop import FixedRateLoop, LoopTick
 from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.plan_clock import PausedPlan
@@ -71,7 +72,7 @@ log = logging.getLogger("quadstation.offboard")
 LEVELS = ("auto", "torque", "attitude", "position")
 SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
-LIFTOFF_HEIGHT = 0.02        # m above it: off the ground (compensators restart, see _liftoff)
+GROUND_MODES = ("auto", "run", "reset-at-liftoff", "hold")   # ServiceConfig.ground_compensator
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
 TELEMETRY_QUEUE = 2000       # periods of telemetry waiting for the telemetry thread (then the oldest are dropped)
@@ -125,7 +126,10 @@ class ServiceConfig:
     loop_window: int = 4000                # periods the loop's percentiles are taken over
     link_timeout: float = 3.0              # s without HEARTBEAT -> link lost
     liftoff_reset: bool = True             # treat the compensators at liftoff (OffboardService._reset_compensator)
-    ground_compensator: str = "auto"       # "reset-at-liftoff", "hold" (zero until liftoff), auto (_ground_mode)
+    ground_compensator: str = "auto"       # "run" (no treatment), "reset-at-liftoff", "hold" (zero until
+                                           # liftoff), auto (_ground_mode)
+    liftoff_height: float | None = None    # m above the ground that is liftoff; None: set by the ground's
+                                           # height noise, 2 mm-2 cm (offboard/liftoff.py)
     measurement_sync: bool = True          # built-in sim, real time: one law step per new measurement, and the
                                            # compensators told the input the vehicle applied (docs/offboard-loop.md)
     realtime_priority: int | None = None   # SCHED_FIFO priority of the loop thread (gcs.realtime); None: off
@@ -151,8 +155,13 @@ class ServiceConfig:
             self.phase = min(0.001, 0.25 / rate)
         if not (0.0 <= self.phase < 1.0 / rate):
             raise ConfigError(f"phase must lie in [0, period) (got {self.phase!r})")
-        if self.ground_compensator not in ("auto", "reset-at-liftoff", "hold"):
-            raise ConfigError("ground_compensator must be 'auto', 'reset-at-liftoff' or 'hold'")
+        if self.ground_compensator not in GROUND_MODES:
+            raise ConfigError(f"ground_compensator must be one of {', '.join(map(repr, GROUND_MODES))} "
+                              f"(got {self.ground_compensator!r})")
+        if self.liftoff_height is not None and not (isinstance(self.liftoff_height, (int, float))
+                                                    and 0.0 < self.liftoff_height <= AIRBORNE_HEIGHT):
+            raise ConfigError(f"liftoff_height must be None or metres in (0, {AIRBORNE_HEIGHT:g}] "
+                              f"(got {self.liftoff_height!r})")
         if not (math.isfinite(self.switch_blend) and self.switch_blend >= 0):
             raise ConfigError("switch_blend must be >= 0 s")
 
@@ -176,19 +185,21 @@ class PeriodLog:
         n = min(len(getattr(self, k)) for k in self.FIELDS)
         return {k: np.asarray(getattr(self, k)[:n]) for k in self.FIELDS}
 
-    def mission_rms(self, t_from: float = 0.0) -> np.ndarray:
-        """RMS per channel of the tracking error over the mission's periods from t_from s of mission on (NaN if
-        none)."""
+    def mission_errors(self, t_from: float = 0.0) -> np.ndarray:
+        """The tracking error (n, 6) of the mission's periods from t_from s of mission on (n may be 0)."""
         a = self.arrays()
         m = a["in_mission"].astype(bool)
         if not m.any():
-            return np.full(6, math.nan)
+            return np.zeros((0, 6))
         t = a["t"][m]
         sel = t - t[0] >= t_from
-        if not sel.any():
-            return np.full(6, math.nan)
-        E = tracking_error(a["X"][m][sel], a["Xd"][m][sel])
-        return np.sqrt(np.mean(E ** 2, axis=0))
+        return tracking_error(a["X"][m][sel], a["Xd"][m][sel]) if sel.any() else np.zeros((0, 6))
+
+    def mission_rms(self, t_from: float = 0.0) -> np.ndarray:
+        """RMS per channel of the tracking error over the mission's periods from t_from s of mission on (NaN if
+        none)."""
+        E = self.mission_errors(t_from)
+        return np.sqrt(np.mean(E ** 2, axis=0)) if len(E) else np.full(6, math.nan)
 
 
 @dataclass
@@ -277,6 +288,10 @@ class OffboardService:
         self.sysid: int | None = config.sysid
         self.plan_vehicle_time = math.nan   # the vehicle's clock when the current plan started
         self._ground_start = False          # the current plan started on the ground and has not lifted yet
+        h = config.liftoff_height
+        self._liftoff = LiftoffDetector() if h is None else LiftoffDetector(floor=h, cap=h, confirm=1)
+        self._liftoff_started = False       # fed since the vehicle was last disarmed ("ground")
+        self._liftoff_vt = -math.inf        # the vehicle time of the last height fed to it
         self._phase_samples: list = []
         self._phase_watch = False
         self._phase_checked = 0
@@ -631,6 +646,7 @@ class OffboardService:
                 action(t, st)
             except Exception as exc:  # noqa: BLE001 - an action's bug is reported, the loop flies on
                 self.event(f"action failed: {type(exc).__name__}: {exc}", "error")
+        self._watch_liftoff(st, stale, vt)
         flying = self.phase in ("takeoff", "hover", "mission") and not self.failsafe
         verdict = self.watchdog.check_state(t, stale, st) if flying else None
         if verdict is not None and verdict.action == "failsafe":
@@ -652,12 +668,12 @@ class OffboardService:
             msgs, repeat = self._last_msgs, True
             self.repeats += 1
         else:
-            if self._ground_start and self.origin is not None:
+            if self._ground_start:
                 # before the step, so that its estimate comes from a fresh compensator (see _reset_compensator)
-                lifted = self.origin[2] - st.X[5] > LIFTOFF_HEIGHT
-                if lifted or self._ground_mode() == "hold":
+                mode, lifted = self._ground_mode(), self._liftoff.lifted
+                if mode != "run" and (lifted or mode == "hold"):
                     self._reset_compensator()
-                self._ground_start = not lifted
+                self._ground_start = not lifted and mode != "run"
             if self._sync:
                 self._ctl_vt = vt
                 if flying:
@@ -741,15 +757,19 @@ class OffboardService:
             self._switch.old.applied_input(u)
 
     def _ground_mode(self) -> str:
-        """auto: "hold" (zero until liftoff) for every compensated stack, "reset-at-liftoff" for the others
-        (docs/offboard-service.md, "Ground: compensators until liftoff"): on the ground every estimate is the
-        ground's reaction; TLUC's bang-bangs the torques at their limit, the mixer then cuts the collective and the
-        vehicle never lifts."""
+        """auto (docs/offboard-service.md, "Ground: compensators until liftoff"): "run" (no ground treatment) for
+        a compensator that low-passes its measured perturbation (the flown HPC and TLUC, filter_hz), "hold" (zero
+        until liftoff) for the other compensated stacks, "reset-at-liftoff" for the uncompensated. On the ground
+        every estimate is the ground's reaction: the unfiltered TLUC's bang-bangs the torques at their limit, the
+        mixer then cuts the collective and the vehicle never lifts; the filtered one lifts, and held it flies the
+        first 0.1-0.3 s uncompensated (benchmarks/liftoff_height.py)."""
         mode = self.config.ground_compensator
         if mode != "auto":
             return mode
         comp = getattr(self.controller, "compensator", None)
-        return "hold" if getattr(comp, "name", "none") != "none" else "reset-at-liftoff"
+        if getattr(comp, "name", "none") == "none":
+            return "reset-at-liftoff"
+        return "run" if getattr(comp, "filter_hz", None) is not None else "hold"
 
     def _watch_phase(self, tick: LoopTick) -> None:
         """Keep the grid `phase` after the vehicle's ATTITUDE. The vehicle runs its own fixed-rate loop; when it
@@ -773,6 +793,21 @@ class OffboardService:
             self.realignments += 1
             self.event(f"loop phase re-aligned: setpoints were {med * 1e3:.2f} ms after the vehicle's ATTITUDE "
                        f"(kept in {lo * 1e3:.2f}..{hi * 1e3:.2f} ms)", "warning")
+
+    def _watch_liftoff(self, st: State | None, stale: bool, vt: float) -> None:
+        """Feed the liftoff detector each new height measurement from arming until liftoff (offboard/liftoff.py);
+        disarmed, it waits for the next arming."""
+        if self.phase == "ground":
+            self._liftoff_started = False
+            return
+        if st is None or stale or not (self.phase == "armed" or self._ground_start):
+            return
+        if not self._liftoff_started:
+            self._liftoff.reset(-float(self.origin[2]) if self.origin is not None else -float(st.X[5]))
+            self._liftoff_started, self._liftoff_vt = True, -math.inf
+        if vt != self._liftoff_vt or not math.isfinite(vt):       # one feed per measurement, not per period
+            self._liftoff_vt = vt
+            self._liftoff.feed(-float(st.X[5]))
 
     def _reset_compensator(self) -> None:
         """Start the compensator afresh at liftoff (ground_compensator="reset-at-liftoff"), or every period

@@ -349,9 +349,10 @@ def agreement(trial_rms, offline_rms) -> bool:
 def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, perturbations=(), seed=0,
               vehicle="rolling-spider", rate=200.0, level="auto", telemetry=False, zenoh_connect=None,
               offline=False, measurement_sync=True, name="v1", realtime_priority=None, switch="auto",
-              rms_from=None, say=print) -> dict:
+              rms_from=None, service_options=None, say=print) -> dict:
     """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict; rms_from
-    (s of mission): also "rms_from", the RMS over the mission from then on (e.g. after a liftoff transient)."""
+    (s of mission): also "rms_from", the RMS over the mission from then on (e.g. after a liftoff transient);
+    service_options: more ServiceConfig fields (e.g. liftoff_height)."""
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
     from offboard.sim_perturbations import perturbation_params
@@ -375,7 +376,7 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
             cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, vehicle=vehicle, rate=rate,
                                 level=level, lockstep=lockstep, telemetry=telemetry, zenoh_connect=zenoh_connect,
                                 keep_log=True, measurement_sync=measurement_sync, name=name,
-                                realtime_priority=realtime_priority, switch=switch)
+                                realtime_priority=realtime_priority, switch=switch, **(service_options or {}))
             svc = OffboardService(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
             try:
                 svc.start()
@@ -390,6 +391,8 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
             if svc is not None:
                 svc.close()
             sim.stop()
+    E = svc.log.mission_errors()
+    out["max_position_error_m"] = float(np.abs(E[:, 3:6]).max()) if len(E) else math.nan
     if rms_from is not None:                # the loop has stopped: its log is whole
         rms = svc.log.mission_rms(float(rms_from))
         out["rms_from"] = {"from_s": float(rms_from), "rms": dict(zip(AXES, map(float, rms), strict=True))}

@@ -41,20 +41,17 @@ def test_every_stack_flies_the_circle_over_mavlink_in_lockstep(stack):
         assert r["offline"]["agrees"], (rms, off)
 
 
-SETTLE_S = 5.0       # s of mission after which the liftoff transient under the sine is over (measured: below)
+SETTLE_S = 5.0       # s of mission: the verdict is asserted from here on as well as over the whole mission
 
 
 def test_hpc_verdict_holds_over_mavlink():
     """Ch. 3: with the thesis sine (a = 0.05 u_i,max, 1 Hz, every input), ERLSM drifts by decimetres to metres in
     x and y, and HPC-ERLSM holds the circle to millimetres. Offline the flight starts in the air, as the thesis's
-    do. Over MAVLink it starts on the ground with the compensator held at zero until liftoff
-    (docs/offboard-service.md, "Ground"): the sine's torque, about five times what the ERLSM's gains command,
-    tilts the vehicle up to 0.3 rad in the 0.2 s the estimate needs after liftoff, and HPC-ERLSM flies 0.4-0.6 m
-    off before it comes back to the circle (under 1 cm from 6 s of mission on). Over the whole mission that
-    transient sets HPC's RMS (measured 1.2-22 cm, with the sine's phase at liftoff and the switch), so the verdict
-    over MAVLink is asserted from SETTLE_S on, and HPC only better over the whole mission. e_z: offline HPC takes
-    it from 2 cm to 0.4 mm; over MAVLink both fly it under 3 mm, too close to call, so the z verdict is asserted
-    offline only."""
+    do; over MAVLink it starts on the ground. The flown (filtered) HPC runs there from the plan's start
+    (docs/offboard-service.md, "Ground"): measured 0.5 / 0.4 / 0.4 mm over the whole mission. Held at zero until
+    2 cm up, as the service did before 2026-12-21, the sine tilted the vehicle 0.3 rad in the 0.3 s before
+    liftoff was seen and HPC-ERLSM flew 0.2-0.6 m off before it came back (whole-mission RMS 1.2-22 cm; the
+    verdict was asserted from SETTLE_S on only)."""
     pert = [("sine", {})]
     runs = {s: run_trial(s, "circle", duration=12.0, lockstep=True, perturbations=pert, offline=True,
                          rms_from=SETTLE_S, say=lambda m: None) for s in ("erlsm", "hpc-erlsm")}
@@ -69,6 +66,6 @@ def test_hpc_verdict_holds_over_mavlink():
     assert np.all(offline["hpc-erlsm"][3:6] < offline["erlsm"][3:6])
     assert np.all(5.0 * offline["hpc-erlsm"][3:5] < offline["erlsm"][3:5])
     assert np.all(5.0 * settled["hpc-erlsm"][3:5] < settled["erlsm"][3:5])
-    assert np.all(trial["hpc-erlsm"][3:5] < trial["erlsm"][3:5])
-    assert np.all(settled["hpc-erlsm"][3:5] < 0.02) and trial["hpc-erlsm"][5] < 0.005
+    assert np.all(5.0 * trial["hpc-erlsm"][3:5] < trial["erlsm"][3:5])          # the liftoff included
+    assert np.all(trial["hpc-erlsm"][3:6] < 0.005)                              # measured 0.4-0.5 mm
     assert settled["erlsm"][4] > 0.1                     # without HPC: decimetres off in y
