@@ -20,11 +20,29 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+# ServiceConfig.ground_compensator / --ground-compensator: what a compensator does from a ground start to liftoff.
+# auto: run for a filtered one, hold for the others, reset-at-liftoff without one (OffboardService._ground_mode)
+GROUND_MODES = ("auto", "run", "reset-at-liftoff", "hold")
 FLOOR = 0.002          # m: the lowest threshold (a noiseless height)
 CAP = 0.02             # m: the highest (and the one used before the ground's noise is known)
 K_SIGMA = 6.0          # ground standard deviations above the ground's mean height
 CONFIRM = 3            # measurements in a row above the threshold
 MIN_SAMPLES = 20       # ground measurements before the noise level is trusted
+
+
+def ground_mode(mode: str, compensator) -> str:
+    """What `compensator` (a controller's .compensator, or None) does from a ground start to liftoff under
+    ServiceConfig.ground_compensator `mode`: any mode but auto is itself; auto gives "run" for a compensator that
+    low-passes its measured perturbation (filter_hz: the flown HPC and TLUC lift with it), "hold" for the other
+    compensators (the unfiltered TLUC left running bang-bangs its torques and never lifts; TDE), and
+    "reset-at-liftoff" without one."""
+    if mode not in GROUND_MODES:
+        raise ValueError(f"ground_compensator must be one of {', '.join(GROUND_MODES)} (got {mode!r})")
+    if mode != "auto":
+        return mode
+    if compensator is None or getattr(compensator, "name", "none") == "none":
+        return "reset-at-liftoff"
+    return "run" if getattr(compensator, "filter_hz", None) is not None else "hold"
 
 
 @dataclass

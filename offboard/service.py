@@ -54,7 +54,7 @@ from offboard.autopilot import Autopilot, autopilot_for
 from offboard.controllers.registry import UnknownController, available, make_controller
 from offboard.controllers.switches import SWITCH_CHOICES, flown_options
 from offboard.flight_plan import FlightPlan
-from offboard.liftoff import LiftoffDetector
+from offboard.liftoff import GROUND_MODES, LiftoffDetector, ground_mode
 from offboard.loop import FixedRateLoop, LoopTick
 from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.plan_clock import PausedPlan
@@ -72,7 +72,6 @@ log = logging.getLogger("quadstation.offboard")
 LEVELS = ("auto", "torque", "attitude", "position")
 SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
-GROUND_MODES = ("auto", "run", "reset-at-liftoff", "hold")   # ServiceConfig.ground_compensator
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
 TELEMETRY_QUEUE = 2000       # periods of telemetry waiting for the telemetry thread (then the oldest are dropped)
@@ -763,13 +762,7 @@ class OffboardService:
         every estimate is the ground's reaction: the unfiltered TLUC's bang-bangs the torques at their limit, the
         mixer then cuts the collective and the vehicle never lifts; the filtered one lifts, and held it flies the
         first 0.1-0.3 s uncompensated (benchmarks/liftoff_height.py)."""
-        mode = self.config.ground_compensator
-        if mode != "auto":
-            return mode
-        comp = getattr(self.controller, "compensator", None)
-        if getattr(comp, "name", "none") == "none":
-            return "reset-at-liftoff"
-        return "run" if getattr(comp, "filter_hz", None) is not None else "hold"
+        return ground_mode(self.config.ground_compensator, getattr(self.controller, "compensator", None))
 
     def _watch_phase(self, tick: LoopTick) -> None:
         """Keep the grid `phase` after the vehicle's ATTITUDE. The vehicle runs its own fixed-rate loop; when it

@@ -21,6 +21,7 @@ import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
 from offboard.controllers.switches import SWITCH_CHOICES
+from offboard.liftoff import GROUND_MODES
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 AXES = ("phi", "theta", "psi", "x", "y", "z")
@@ -59,6 +60,10 @@ def _common(ap: argparse.ArgumentParser) -> None:
                     help="the sliding laws' switching function: auto (default) flies tanh(S / 0.05) on the "
                          "Ch. 3 / 4 stacks (smc, erlsm, hpc-*, tluc-erlsm) and the printed law on the others; sign "
                          "flies the printed Sign of (3.20) everywhere (docs/offboard-loop.md, 'The flown switch')")
+    ap.add_argument("--ground-compensator", default="auto", choices=GROUND_MODES,
+                    help="the compensator from a ground start to liftoff: auto (default) runs a filtered one (the "
+                         "flown HPC, TLUC) from the start and holds the others at zero until liftoff; hold holds "
+                         "every one (docs/offboard-service.md, 'Ground')")
     ap.add_argument("--name", default="v1", help="the vehicle's name on zenoh (default v1)")
     ap.add_argument("--zenoh-connect", default=None, metavar="ENDPOINT", help="join a zenoh router, e.g. tcp/host:7447")
     ap.add_argument("--zenoh-listen", default=None, metavar="ENDPOINT",
@@ -210,7 +215,8 @@ def offboard_main(argv) -> int:
                             level=args.level, name=args.name, sysid=args.sysid, lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
-                            realtime_priority=args.realtime_priority, switch=args.switch)
+                            realtime_priority=args.realtime_priority, switch=args.switch,
+                            ground_compensator=args.ground_compensator)
         svc = OffboardService(cfg, on_event=_printer(args.quiet))
     except ConfigError as exc:
         print(f"quadstation offboard: {exc}", file=sys.stderr)
@@ -305,7 +311,8 @@ def trial_main(argv) -> int:
                             level=args.level, telemetry=args.telemetry, zenoh_connect=args.zenoh_connect,
                             offline=args.lockstep and not args.no_offline, name=args.name,
                             realtime_priority=None if args.lockstep else args.realtime_priority,
-                            switch=args.switch, say=say)
+                            switch=args.switch, service_options={"ground_compensator": args.ground_compensator},
+                            say=say)
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)

@@ -194,7 +194,8 @@ def _start_service(args, name, endpoint, sim):
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{args.api_port}", controller=args.controller,
                         vehicle=args.vehicle, rate=args.rate, level=args.level, name=name,
                         zenoh_connect=args.zenoh_connect, zenoh_listen=endpoint,
-                        realtime_priority=args.realtime_priority, switch=args.switch)
+                        realtime_priority=args.realtime_priority, switch=args.switch,
+                        ground_compensator=args.ground_compensator)
     svc = OffboardService(cfg, on_event=_printer(args.quiet))
     try:
         svc.start()
@@ -219,7 +220,8 @@ class _FleetMember:
         argv = ["offboard", "--connect", f"udpin://127.0.0.1:{args.api_port + index}", "--sysid", str(index + 1),
                 "--name", name, "--zenoh-connect", endpoint, "--controller", args.controller, "--vehicle",
                 str(args.vehicle), "--rate", f"{args.rate:g}", "--level", args.level,
-                "--realtime-priority", "off" if args.realtime_priority is None else str(args.realtime_priority)]
+                "--realtime-priority", "off" if args.realtime_priority is None else str(args.realtime_priority),
+                "--switch", args.switch, "--ground-compensator", args.ground_compensator]
         if args.mission and args.mission != "none":
             argv += ["--mission", args.mission, "--stay", "--wait-go"]
         if args.quiet:

@@ -62,3 +62,19 @@ def test_a_fixed_threshold_and_bad_input():
                 {"k_sigma": -1.0}, {"min_samples": 1}):
         with pytest.raises(ValueError):
             LiftoffDetector(**bad)
+
+
+def test_the_ground_mode_of_each_stack():
+    from offboard.controllers.registry import make_controller
+    from offboard.liftoff import ground_mode
+
+    def mode(stack, **options):
+        return ground_mode("auto", getattr(make_controller(stack, **options), "compensator", None))
+
+    assert [mode(s) for s in ("hpc-erlsm", "hpc-smc", "tluc-erlsm")] == ["run"] * 3      # the flown, filtered
+    assert mode("hpc-erlsm", filter_hz=None) == mode("tluc-erlsm", filter_hz=None) == "hold"   # the printed
+    assert mode("flsmc-tde") == mode("flsmc-tde-soed") == "hold"
+    assert mode("erlsm") == mode("sta") == "reset-at-liftoff"
+    assert ground_mode("hold", None) == "hold"
+    with pytest.raises(ValueError, match="ground_compensator"):
+        ground_mode("sometimes", None)

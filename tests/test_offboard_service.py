@@ -54,6 +54,11 @@ def test_bad_config_unknown_controller_and_malformed_mission_exit_2(tmp_path, ca
     assert "outside 0..1" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="unknown controller"):
         OffboardService(ServiceConfig(controller="smc2"))
+    with pytest.raises(ConfigError, match="ground_compensator must be one of"):
+        ServiceConfig(ground_compensator="sometimes").validate()
+    for bad in (0.0, -0.01, 1.0, "2 cm"):
+        with pytest.raises(ConfigError, match="liftoff_height"):
+            ServiceConfig(liftoff_height=bad).validate()
 
 
 def test_no_vehicle_is_a_clear_failure_exit_1(capsys):
