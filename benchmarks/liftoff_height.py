@@ -4,7 +4,7 @@ held until a fixed height, held until the ground's noise says liftoff (offboard/
 side by side.
 
     python3 -m uv run python benchmarks/liftoff_height.py [--stacks hpc-erlsm,tluc-erlsm]
-        [--perturbations sine,none,mocap,sine+mocap] [--heights auto,off,0.02] [--duration 10] [--seeds 0]
+        [--perturbations sine,none,mocap,sine+mocap] [--heights auto,run,0.02] [--duration 10] [--seeds 0]
         [--switch sign] [--option filter_hz=null]
 
 Prints per case whether the mission completed, the mission RMS x / y / z (mm) and the largest position error
@@ -17,12 +17,13 @@ from __future__ import annotations
 import argparse
 import json
 
+from offboard.liftoff import GROUND_MODES
 from offboard.service_cli import run_trial
 from offboard.sim_perturbations import parse_perturbation
 
 MOCAP = "noise:ang=0.000873,rate=0.00349,pos=0.001,vel=0.005"     # motion-capture noise (compensator-stability.md)
-# --heights: the service's ground treatment; a number: held until that height (the service before 2026-12-21: 0.02)
-CASES = {"auto": {}, "off": {"liftoff_reset": False}, "hold": {"ground_compensator": "hold"}}
+# --heights: a ground_compensator mode (auto, run, hold: held until the ground's noise says liftoff, ...), or metres:
+# held until that height (the service before 2026-12-21: 0.02)
 PERTURBATIONS = {"none": (), "sine": ("sine",), "noise": ("noise",), "mocap": (MOCAP,), "sine+mocap": ("sine", MOCAP)}
 
 
@@ -31,8 +32,8 @@ def main() -> None:
     ap.add_argument("--stacks", default="hpc-erlsm,tluc-erlsm")
     ap.add_argument("--perturbations", default="sine,none,mocap,sine+mocap", help=f"of {', '.join(PERTURBATIONS)}")
     ap.add_argument("--heights", default="auto,0.02",
-                    help="auto (the service's default), off (no ground treatment), hold (held until the "
-                    "ground's noise says liftoff), or metres (held until that height), comma-separated")
+                    help="a --ground-compensator mode (auto: the service's default, run: not held, hold: held "
+                    "until the ground's noise says liftoff) or metres (held until that height), comma-separated")
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--switch", default="auto", help="the service's --switch (auto: the flown form)")
@@ -40,7 +41,7 @@ def main() -> None:
                     help="a builder override for the stack, e.g. filter_hz=null (the printed HPC)")
     a = ap.parse_args()
     options = {k: json.loads(v) for k, v in (o.split("=", 1) for o in a.option)}
-    heights = [h if h in ("auto", "off", "hold") else float(h) for h in a.heights.split(",")]
+    heights = [h if h in GROUND_MODES else float(h) for h in a.heights.split(",")]
     for p in a.perturbations.split(","):
         if p not in PERTURBATIONS:
             ap.error(f"unknown perturbation set {p!r}; known: {', '.join(PERTURBATIONS)}")
@@ -54,7 +55,8 @@ def main() -> None:
                     out = run_trial(stack, "circle", duration=a.duration, lockstep=True, perturbations=perts,
                                     seed=seed, say=lambda m: None, switch=a.switch, service_options={
                                         "controller_options": options,
-                                        **CASES.get(h, {"ground_compensator": "hold", "liftoff_height": h})})
+                                        **({"ground_compensator": h} if isinstance(h, str)
+                                           else {"ground_compensator": "hold", "liftoff_height": h})})
                     worst = out["max_position_error_m"] * 1e3
                     rms = " / ".join(f"{out['rms'][c] * 1e3:.1f}" for c in ("x", "y", "z"))
                     label = h if isinstance(h, str) else f"{h * 1e3:g} mm"

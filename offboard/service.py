@@ -124,7 +124,6 @@ class ServiceConfig:
     keep_log: bool = False                 # keep every period (trials); otherwise running RMS only
     loop_window: int = 4000                # periods the loop's percentiles are taken over
     link_timeout: float = 3.0              # s without HEARTBEAT -> link lost
-    liftoff_reset: bool = True             # treat the compensators at liftoff (OffboardService._reset_compensator)
     ground_compensator: str = "auto"       # "run" (no treatment), "reset-at-liftoff", "hold" (zero until
                                            # liftoff), auto (_ground_mode)
     liftoff_height: float | None = None    # m above the ground that is liftoff; None: set by the ground's
@@ -1156,7 +1155,7 @@ class OffboardService:
                 self.watchdog.reset()
             self.rms.reset()
             self.plan_vehicle_time = self._vehicle_time()
-            self._ground_start = reset and self.config.liftoff_reset
+            self._ground_start = reset
             self.plan = plan
             self.phase = phase
             self._paused = None
