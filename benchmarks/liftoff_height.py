@@ -15,11 +15,15 @@ takes to start).
 from __future__ import annotations
 
 import argparse
-import json
+import sys
+from pathlib import Path
 
 from offboard.liftoff import GROUND_MODES
 from offboard.service_cli import run_trial
 from offboard.sim_perturbations import parse_perturbation
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from liftoff_jitter import parse_opt  # noqa: E402
 
 MOCAP = "noise:ang=0.000873,rate=0.00349,pos=0.001,vel=0.005"     # motion-capture noise (compensator-stability.md)
 # --heights: a ground_compensator mode (auto, run, hold: held until the ground's noise says liftoff, ...), or metres:
@@ -40,7 +44,7 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
                     help="a builder override for the stack, e.g. filter_hz=null (the printed HPC)")
     a = ap.parse_args()
-    options = {k: json.loads(v) for k, v in (o.split("=", 1) for o in a.option)}
+    options = dict(parse_opt(o) for o in a.option)
     heights = [h if h in GROUND_MODES else float(h) for h in a.heights.split(",")]
     for p in a.perturbations.split(","):
         if p not in PERTURBATIONS:
