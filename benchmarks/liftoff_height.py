@@ -18,9 +18,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from gcs.sim_perturbations import parse_perturbation
 from offboard.liftoff import GROUND_MODES
 from offboard.service_cli import run_trial
-from offboard.sim_perturbations import parse_perturbation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from liftoff_jitter import parse_opt  # noqa: E402

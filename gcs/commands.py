@@ -15,28 +15,6 @@ import time
 
 from gcs.link import Link, M, command_name, result_name
 
-try:  # the PX4 custom-mode encoding (px4_custom_mode.h) as the simulated vehicle defines it
-    from sim_bridge.mavlink.identity import (
-        MAIN_ALTCTL,
-        MAIN_AUTO,
-        MAIN_MANUAL,
-        MAIN_OFFBOARD,
-        MAIN_POSCTL,
-        MAIN_STABILIZED,
-        SUB_LAND,
-        SUB_LOITER,
-        SUB_MISSION,
-        SUB_RTL,
-        SUB_TAKEOFF,
-    )
-except ImportError:  # pragma: no cover - gcs used without sim_bridge
-    MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 6, 7
-    SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
-
-__all__ = ["CommandClient", "CommandError", "CommandTimeout", "MAIN_ALTCTL", "MAIN_AUTO", "MAIN_MANUAL",
-           "MAIN_OFFBOARD", "MAIN_POSCTL", "MAIN_STABILIZED", "SUB_LAND", "SUB_LOITER", "SUB_MISSION", "SUB_RTL",
-           "SUB_TAKEOFF"]
-
 REASON_GRACE = 0.3      # s to wait after a refusal for the STATUSTEXT that explains it
 FORCE_MAGIC = 21196     # param2 of COMPONENT_ARM_DISARM that forces it (PX4 and ArduPilot)
 

@@ -19,7 +19,7 @@ import time
 from dataclasses import replace
 
 from gcs.link import Link, M, result_name
-from sim_bridge.mavlink.mission import MissionItem
+from gcs.mission_items import MissionItem
 
 __all__ = ["MissionClient", "MissionError", "MissionItem", "MissionTimeout"]
 MISSION = M.MAV_MISSION_TYPE_MISSION

@@ -21,8 +21,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim_bridge.mavlink.mission import FRAME_LOCAL_NED as LOCAL_NED
-from sim_bridge.mavlink.mission import FRAMES, GLOBAL_FRAMES, MissionItem
+from gcs.mission_items import FRAME_LOCAL_NED as LOCAL_NED
+from gcs.mission_items import FRAMES, GLOBAL_FRAMES, MissionItem
 
 __all__ = ["Plan", "PlanError", "load_plan", "read_plan"]
 

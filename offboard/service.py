@@ -39,8 +39,11 @@ from gcs.commands import CommandClient as MavCommands
 from gcs.commands import CommandError, CommandTimeout
 from gcs.link import Link, LinkError, LinkEvent, connect
 from gcs.link import M as mavlink2
+from gcs.modes import SETPOINT_MESSAGES, Autopilot, autopilot_for
 from gcs.params import ParamClient, ParamError
+from gcs.plan_mission import mission_reference
 from gcs.realtime import check_priority
+from gcs.sim_perturbations import PerturbationError, clear_params, perturbation_params
 from gcs.telemetry.schemas import EventMsg, LoopMsg, PlanMsg, StatusMsg
 from gcs.tlog import TlogTap
 from offboard.adapters import (
@@ -50,7 +53,6 @@ from offboard.adapters import (
     PX4AttitudeAdapter,
     TorqueAdapter,
 )
-from offboard.autopilot import Autopilot, autopilot_for
 from offboard.controllers.registry import UnknownController, available, make_controller
 from offboard.controllers.switches import SWITCH_CHOICES, flown_options
 from offboard.flight_plan import FlightPlan
@@ -59,13 +61,10 @@ from offboard.loop import FixedRateLoop, LoopTick
 from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.plan_clock import PausedPlan
 from offboard.references.base import Reference, quintic
-from offboard.references.registry import make_reference
-from offboard.sim_perturbations import PerturbationError, clear_params, perturbation_params
 from offboard.state_estimate import StateAssembler
 from offboard.telemetry_out import RunningRms, desired_vector, period_payloads, tracking_error
 from offboard.types import Command, State
 from offboard.watchdog import Watchdog, WatchdogConfig
-from sim_bridge.mavlink.offboard import SETPOINT_MESSAGES
 
 log = logging.getLogger("quadstation.offboard")
 
@@ -221,7 +220,7 @@ def load_mission(name_or_file: str | Path | Reference) -> Reference:
     if isinstance(name_or_file, Reference):
         return name_or_file
     try:
-        return make_reference(str(name_or_file))
+        return mission_reference(str(name_or_file))
     except (ValueError, OSError, KeyError, TypeError) as exc:
         raise ConfigError(f"mission {name_or_file!s}: {exc}") from None
 

@@ -289,12 +289,13 @@ def trial_main(argv) -> int:
     ap.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
     _common(ap)
     args = ap.parse_args(argv)
+    from gcs.sim_perturbations import PerturbationError, parse_perturbation
     from offboard.service import ConfigError, ServiceError
-    from offboard.sim_perturbations import PerturbationError, parse_perturbation
+    from sim_bridge.settings import param_limits
 
     try:
         _preflight(args)
-        perturbations = [parse_perturbation(p) for p in args.perturbation]
+        perturbations = [parse_perturbation(p, limits=param_limits) for p in args.perturbation]
     except (ConfigError, PerturbationError) as exc:
         print(f"quadstation trial: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -360,9 +361,9 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
     """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict; rms_from
     (s of mission): also "rms_from", the RMS over the mission from then on (e.g. after a liftoff transient);
     service_options: more ServiceConfig fields (e.g. liftoff_height)."""
+    from gcs.sim_perturbations import perturbation_params
     from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
-    from offboard.sim_perturbations import perturbation_params
     from sim_bridge.process import SimProcess, free_port
 
     params = {"SIM_SEED": seed}

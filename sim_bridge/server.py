@@ -35,14 +35,14 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.modes import SETPOINT_MESSAGES, decode_custom_mode
 from gcs.realtime import check_priority, request_realtime
 from offboard.model.vehicle import Vehicle, load_vehicle
 from sim_bridge.mavlink.commands import CommandHandler
-from sim_bridge.mavlink.identity import Identity, ModeError, decode_custom_mode, mode_from_px4
+from sim_bridge.mavlink.identity import Identity, ModeError, mode_from_px4
 from sim_bridge.mavlink.link import DropCounters, Link, TcpServerEndpoint, UdpEndpoint
 from sim_bridge.mavlink.mission import MissionServer
 from sim_bridge.mavlink.offboard import (
-    SETPOINT_MESSAGES,
     SetpointIgnored,
     SetpointRejected,
     parse_actuator,

@@ -280,6 +280,12 @@ def spec_of(name: str) -> ParamSpec:
         raise ParamError(str(name), "unknown parameter", "unknown") from None
 
 
+def param_limits(name: str) -> tuple[float, float, str]:
+    """(min, max, unit) of a parameter: what gcs.sim_perturbations checks a value against before sending it."""
+    spec = spec_of(name)
+    return spec.min, spec.max, spec.unit
+
+
 def vehicle_values(vehicle: Vehicle) -> dict[str, float | int]:
     """The read-only vehicle and limit fields of SimSettings for `vehicle`."""
     lim = vehicle.input_limits()

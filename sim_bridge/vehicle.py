@@ -33,10 +33,10 @@ from enum import IntEnum
 
 import numpy as np
 
+from gcs.mission_items import global_to_local, local_to_global, to_local
 from offboard.model.rotation import euler_rates_to_body, rotation_matrix, wrap_angle
 from offboard.model.vehicle import Vehicle, rolling_spider
 from sim_bridge.mavlink.identity import Mode
-from sim_bridge.mavlink.mission import global_to_local, local_to_global, to_local
 from sim_bridge.mavlink.offboard import OffboardTarget, SetpointRejected, SetpointStream
 from sim_bridge.onboard import OnboardController, OnboardSetpoint
 from sim_bridge.plant import TruthPlant

@@ -9,9 +9,10 @@ import time
 
 import pytest
 
-from gcs.commands import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER, CommandClient, CommandError, CommandTimeout
+from gcs.commands import CommandClient, CommandError, CommandTimeout
 from gcs.link import M, connect
 from gcs.mission import MissionClient, MissionError, MissionItem
+from gcs.modes import MAIN_AUTO, MAIN_OFFBOARD, SUB_LOITER
 from gcs.params import ParamClient, ParamNotFound, ParamRejected
 from gcs.plan import PlanError, load_plan, read_plan
 from sim_bridge.server import SimConfig, SimServer

@@ -17,7 +17,7 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 from udp_vehicle import UdpVehicle, recv  # noqa: E402
 
-from sim_bridge.mavlink.mission import (  # noqa: E402
+from gcs.mission_items import (
     CORE_COMMANDS,
     DO_CHANGE_SPEED,
     EARTH_RADIUS,
@@ -32,12 +32,11 @@ from sim_bridge.mavlink.mission import (  # noqa: E402
     NAV_WAYPOINT,
     MissionError,
     MissionItem,
-    MissionServer,
     global_to_local,
     local_to_global,
     to_local,
-    validate_item,
 )
+from sim_bridge.mavlink.mission import MissionServer, validate_item
 
 HOME = (47.397742, 8.545594, 488.0)   # PX4 SITL's default home
 ACK = mavlink2

@@ -1,4 +1,5 @@
-"""Mission files beyond JSON / TOML: YAML waypoint files and QGroundControl .plan files, through make_reference."""
+"""Mission files beyond JSON / TOML: YAML waypoint files and QGroundControl .plan files, through mission_reference
+(gcs.plan_mission: the ground layer reads .plan files; the core registry refuses them, saying where they go)."""
 
 from __future__ import annotations
 
@@ -8,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from gcs.mission_items import MissionItem, to_local
 from gcs.plan import PlanError
-from offboard.references.plan_mission import EARTH_RADIUS, plan_to_ned
-from offboard.references.registry import make_reference
+from gcs.plan_mission import EARTH_RADIUS, mission_reference, plan_to_ned
+from offboard.references.registry import PlanFileError, make_reference
 from offboard.references.waypoints import MISSION_DIR, PEAK_SPEED_FACTOR, WaypointError, WaypointPath
-from sim_bridge.mavlink.mission import MissionItem, to_local
 
 SQUARE_YAML = """\
 name: square
@@ -45,13 +46,13 @@ def test_yaml_square_equals_the_json_square(tmp_path):
     for suffix in (".yaml", ".yml"):
         f = tmp_path / f"square{suffix}"
         f.write_text(SQUARE_YAML)
-        y, j = make_reference(f), make_reference(MISSION_DIR / "square.json")
+        y, j = mission_reference(f), mission_reference(MISSION_DIR / "square.json")
         assert isinstance(y, WaypointPath) and y.name == j.name == "square"
         assert y.duration == j.duration == pytest.approx(28.0)
         np.testing.assert_array_equal(y.knot_times, j.knot_times)
         times = np.linspace(-1.0, j.duration + 1.0, 1201)
         np.testing.assert_array_equal(_samples(y, times), _samples(j, times))
-    assert make_reference(tmp_path / "square.yaml", speed=0.25).speed == 0.25      # overrides as for JSON
+    assert mission_reference(tmp_path / "square.yaml", speed=0.25).speed == 0.25      # overrides as for JSON
 
 
 @pytest.mark.parametrize(("text", "match"), [
@@ -66,7 +67,7 @@ def test_bad_yaml_files_are_clear_errors(tmp_path, text, match):
     f = tmp_path / "bad.yaml"
     f.write_text(text)
     with pytest.raises(WaypointError, match=match):
-        make_reference(str(f))
+        mission_reference(str(f))
 
 
 # --- QGroundControl .plan -------------------------------------------------------------------------------------
@@ -106,7 +107,7 @@ def _hop_items(alt=2.5):
 
 def test_plan_mission_flies_through_its_points_from_rest_to_the_ground(tmp_path):
     f = _write_plan(tmp_path / "hop.plan", _hop_items())
-    ref = make_reference(f)
+    ref = mission_reference(f)
     assert isinstance(ref, WaypointPath) and ref.name == "hop"
     assert ref.home == HOME
     expected = np.array([[0, 0, 0], [0, 0, -2.5], [2, 0, -2.5], [2, 2, -2.5], [2, 2, 0]], float)
@@ -138,27 +139,27 @@ def test_plan_mission_flies_through_its_points_from_rest_to_the_ground(tmp_path)
     # the DO item is reported, not dropped silently
     assert any(n.startswith("item 2 (DO_CHANGE_SPEED): ") and "1 m/s" in n for n in ref.notes), ref.notes
     # a speed argument replaces the plan's default speed (the DO_CHANGE_SPEED still applies after it)
-    slow = make_reference(f, speed=0.5, tail=0.0)
+    slow = mission_reference(f, speed=0.5, tail=0.0)
     np.testing.assert_allclose(slow.leg_durations, PEAK_SPEED_FACTOR * lengths / np.array([0.5, 0.5, 1, 1]))
     assert slow.duration == pytest.approx(slow.knot_times[-1])
 
 
 def test_plan_frames_amsl_equals_relative_and_other_frames_are_refused(tmp_path):
-    rel = make_reference(_write_plan(tmp_path / "rel.plan", _hop_items()))
+    rel = mission_reference(_write_plan(tmp_path / "rel.plan", _hop_items()))
     items = _hop_items()
     for it in items:
         if it["frame"] == 3 and it["command"] != 21:
             it["frame"] = 0                                                     # MAV_FRAME_GLOBAL: AMSL altitude
             it["params"][6] += HOME[2]
-    amsl = make_reference(_write_plan(tmp_path / "amsl.plan", items))
+    amsl = mission_reference(_write_plan(tmp_path / "amsl.plan", items))
     np.testing.assert_allclose(amsl.knots, rel.knots, atol=1e-9)
     with pytest.raises(WaypointError, match=r"item 0 \(NAV_TAKEOFF\): the altitude is AMSL"):
-        make_reference(_write_plan(tmp_path / "nohome.plan", items, home=None))
+        mission_reference(_write_plan(tmp_path / "nohome.plan", items, home=None))
     items = _hop_items()
     items[3]["frame"] = 1                                                       # MAV_FRAME_LOCAL_NED
     with pytest.raises(WaypointError, match=r"hop\.plan: item 3 \(NAV_WAYPOINT\): frame MAV_FRAME_LOCAL_NED \(1\) "
                                             r"is not supported") as err:
-        make_reference(_write_plan(tmp_path / "hop.plan", items))
+        mission_reference(_write_plan(tmp_path / "hop.plan", items))
     assert isinstance(err.value, PlanError)
 
 
@@ -170,7 +171,7 @@ def test_plan_return_to_launch_skipped_items_and_refusals(tmp_path):
         _item(3, 16, [0, 0, 0, 90.0, lat + DLAT, lon, 3.0]),                      # 2 m north, yaw east
         _item(4, 20, [0, 0, 0, 0, 0, 0, 0], frame=2),                             # RTL
     ]
-    ref = make_reference(_write_plan(tmp_path / "rtl.plan", items, home=None, hover=None, cruise=None))
+    ref = mission_reference(_write_plan(tmp_path / "rtl.plan", items, home=None, hover=None, cruise=None))
     np.testing.assert_allclose(ref.knots, [[0, 0, 0], [0, 0, -3], [2, 0, -3], [0, 0, -3], [0, 0, 0]], atol=0.01)
     assert ref.speed == 0.5                                                     # no speed in the plan: the default
     assert ref.sample(ref.knot_times[2]).yaw == pytest.approx(math.pi / 2)
@@ -181,14 +182,14 @@ def test_plan_return_to_launch_skipped_items_and_refusals(tmp_path):
 
     far = [_item(1, 22, [0, 0, 0, None, lat, lon, 2.0]), _item(2, 16, [0, 0, 0, None, lat + 0.1, lon, 2.0])]
     with pytest.raises(WaypointError, match=r"item 1 \(NAV_WAYPOINT\): is 11\.1 km from home"):
-        make_reference(_write_plan(tmp_path / "far.plan", far))
+        mission_reference(_write_plan(tmp_path / "far.plan", far))
     unlim = [_item(1, 22, [0, 0, 0, None, lat, lon, 2.0]), _item(2, 17, [0, 0, 0, None, lat, lon, 2.0])]
     with pytest.raises(WaypointError, match=r"item 1 \(NAV_LOITER_UNLIM\): this NAV command is not supported"):
-        make_reference(_write_plan(tmp_path / "unlim.plan", unlim))
+        mission_reference(_write_plan(tmp_path / "unlim.plan", unlim))
     with pytest.raises(WaypointError, match=r"'start'\] cannot be set for a \.plan mission"):
-        make_reference(_write_plan(tmp_path / "ok.plan", _hop_items()), start=[0, 0, 0])
+        mission_reference(_write_plan(tmp_path / "ok.plan", _hop_items()), start=[0, 0, 0])
     with pytest.raises(WaypointError, match=r"nothing\.plan: cannot read"):
-        make_reference(tmp_path / "nothing.plan")
+        mission_reference(tmp_path / "nothing.plan")
 
 
 def test_flat_earth_projection_scale():
@@ -205,3 +206,10 @@ def test_a_plan_item_lands_where_the_vehicle_puts_it():
         item = MissionItem(seq=0, frame=6, command=16, x=int(round(lat * 1e7)), y=int(round(lon * 1e7)), z=5.0)
         n, e, _ = to_local(item, *home)
         assert plan_to_ned(item.x * 1e-7, item.y * 1e-7, home[0], home[1]) == (n, e)
+
+
+def test_the_core_registry_refuses_a_plan_and_says_where_it_goes(tmp_path):
+    f = _write_plan(tmp_path / "hop.plan", _hop_items())
+    with pytest.raises(PlanFileError, match="gcs.plan_mission"):
+        make_reference(f)
+    assert mission_reference(f).duration > 0

@@ -14,7 +14,7 @@ import time
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_peer import Client, mode_of, wait_mode, wait_text
 
-from sim_bridge.mavlink.mission import local_to_global
+from gcs.mission_items import local_to_global
 
 M = mavlink2
 NAN = float("nan")

@@ -21,16 +21,9 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_peer import Client
 
+from gcs.modes import decode_custom_mode, encode_custom_mode
 from sim_bridge.cli import main as cli_main
-from sim_bridge.mavlink.identity import (
-    CAP_SET_ACTUATOR_TARGET,
-    Mode,
-    ModeError,
-    decode_custom_mode,
-    encode_custom_mode,
-    mode_from_name,
-    mode_from_px4,
-)
+from sim_bridge.mavlink.identity import CAP_SET_ACTUATOR_TARGET, Mode, ModeError, mode_from_name, mode_from_px4
 from sim_bridge.mavlink.link import FrameCodec
 
 M = mavlink2

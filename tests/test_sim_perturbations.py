@@ -1,17 +1,21 @@
-"""Perturbations by name and fields, as the sim's SIM_* parameters (offboard/sim_perturbations.py)."""
+"""Perturbations by name and fields, as the sim's SIM_* parameters (gcs/sim_perturbations.py), against the
+vehicle's own parameter table (sim_bridge/settings.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from offboard.sim_perturbations import (
+from gcs.sim_perturbations import (
     BARE,
+    OFF,
     PERTURBATIONS,
     SIZES,
     PerturbationError,
+    clear_params,
     parse_perturbation,
     perturbation_params,
 )
+from sim_bridge.settings import PERTURBATION_PARAMS, param_limits, spec_of
 
 
 def test_a_bare_name_and_its_size():
@@ -35,7 +39,21 @@ def test_bad_names_fields_and_values_are_refused():
         perturbation_params("hail")
     with pytest.raises(PerturbationError, match="has no field 'amp'"):
         perturbation_params("sine", {"amp": 1.0})
+    with pytest.raises(PerturbationError, match="outside 0..1"):
+        perturbation_params("sine", {"frac": 7.0}, limits=param_limits)
+    assert perturbation_params("sine", {"frac": 7.0}) == {"SIM_SINE_FRAC": 7.0}     # the vehicle refuses it
     with pytest.raises(PerturbationError, match="outside"):
-        perturbation_params("sine", {"frac": 7.0})
+        parse_perturbation("wind:n=99", limits=param_limits)
     with pytest.raises(PerturbationError):
         parse_perturbation("sine:frac")
+
+
+def test_the_off_values_are_the_vehicles_defaults():
+    """What `perturbation ... clear` sends is each parameter's default in the vehicle's own table, for every
+    parameter a perturbation names; and every perturbation parameter of the vehicle but its seed is named."""
+    named = {p for fields in PERTURBATIONS.values() for p in fields.values()}
+    assert set(OFF) == named == PERTURBATION_PARAMS - {"SIM_SEED"}
+    for param, value in OFF.items():
+        assert value == pytest.approx(spec_of(param).default, rel=0, abs=0), param
+    assert clear_params() == OFF
+    assert clear_params("sine") == {k: OFF[k] for k in PERTURBATIONS["sine"].values()}

@@ -65,7 +65,7 @@ def home_offset_ned(home, origin) -> np.ndarray:
     """NED (m) of a vehicle's home (lat, lon deg, alt m) from the scene origin's home: flat earth about the
     origin, the simulated vehicle's own formula (sim_bridge.mavlink.mission.global_to_local), so the homes it
     spaces 2 m east come back 2 m east."""
-    from sim_bridge.mavlink.mission import global_to_local
+    from gcs.mission_items import global_to_local
 
     h, o = np.asarray(home, float), np.asarray(origin, float)
     return np.array(global_to_local(h[0], h[1], h[2], o[0], o[1], o[2]))

@@ -1,5 +1,4 @@
-"""References by name: make_reference("circle"), make_reference("missions/square.json", speed=0.3),
-make_reference("survey.plan").
+"""References by name: make_reference("circle"), make_reference("missions/square.json", speed=0.3).
 
     make_reference(name_or_file, **kw) -> Reference
     available_references() -> list of names
@@ -11,12 +10,12 @@ Names (keyword arguments go to the class's constructor):
   ch6       offboard.references.ch6.Ch6Trajectory             the Ch. 6 trajectory (imported when asked for)
   leader    offboard.references.leader.FollowerReference      Ch. 5 leader-follower (imported when asked for)
 A path ending in .json, .toml, .yaml or .yml is a waypoint mission (offboard.references.waypoints.
-load_waypoints, format in docs/waypoints.md); a path ending in .plan is a QGroundControl plan flown as a
-waypoint mission (offboard.references.plan_mission.plan_reference, imported when asked for: its NAV items
-become NED waypoints around the plan's home, the skipped items are listed in the reference's `notes`; see
-docs/waypoints.md). The stem of a mission shipped in offboard/references/missions (e.g. "square") names that
-file. Keyword arguments go to the loader (speed=, blend=, tail=, name=, ...). The lazily imported modules are
-optional: asking for one that is missing raises UnknownReference saying which module is missing.
+load_waypoints, format in docs/waypoints.md). A QGroundControl .plan is a MAVLink mission and is read by the
+ground layer (gcs.plan_mission.mission_reference, which takes everything make_reference takes as well): this
+core module imports no MAVLink layer, and refuses a .plan saying where it goes. The stem of a mission shipped
+in offboard/references/missions (e.g. "square") names that file. Keyword arguments go to the loader (speed=,
+blend=, tail=, name=, ...). The lazily imported modules are optional: asking for one that is missing raises
+UnknownReference saying which module is missing.
 """
 
 from __future__ import annotations
@@ -83,19 +82,22 @@ def _looks_like_file(text: str) -> bool:
     return bool(Path(text).suffix) or "/" in text or "\\" in text
 
 
-def load_mission_file(path: str | Path, **kw) -> Reference:
-    """A mission file by suffix: .plan -> plan_reference, anything else -> load_waypoints (which refuses
-    suffixes other than .json / .toml / .yaml / .yml with a clear WaypointError)."""
-    if Path(path).suffix.lower() in PLAN_SUFFIXES:
-        from offboard.references.plan_mission import plan_reference
+class PlanFileError(UnknownReference):
+    """A QGroundControl .plan given to the core registry: gcs.plan_mission reads it."""
 
-        return plan_reference(path, **kw)
+
+def load_mission_file(path: str | Path, **kw) -> Reference:
+    """A waypoint file (load_waypoints refuses suffixes other than .json / .toml / .yaml / .yml with a clear
+    WaypointError); a .plan raises PlanFileError."""
+    if Path(path).suffix.lower() in PLAN_SUFFIXES:
+        raise PlanFileError(f"{path}: a QGroundControl .plan is a MAVLink mission, read by "
+                            "gcs.plan_mission.mission_reference (the quadstation commands take it)")
     return load_waypoints(path, **kw)
 
 
 def make_reference(name_or_file: str | Path, **kw) -> Reference:
-    """Build a reference by registered name, shipped mission stem, or mission file path (.json / .toml /
-    .yaml / .yml waypoint file, or a QGroundControl .plan)."""
+    """Build a reference by registered name, shipped mission stem, or waypoint file path (.json / .toml /
+    .yaml / .yml)."""
     text = str(name_or_file)
     if isinstance(name_or_file, Path) or _looks_like_file(text):
         return load_mission_file(text, **kw)

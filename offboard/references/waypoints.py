@@ -415,7 +415,7 @@ def load_waypoints(path: str | Path, **overrides) -> WaypointPath:
     suffix = p.suffix.lower()
     if suffix not in WAYPOINT_FILE_SUFFIXES:
         raise WaypointError(f"{p}: waypoint files are .json, .toml, .yaml or .yml (a QGroundControl .plan is "
-                            "read by offboard.references.plan_mission, or make_reference)")
+                            "read by gcs.plan_mission)")
     if not p.exists():
         raise WaypointError(f"{p}: no such waypoint file")
     text = p.read_text()

@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from sim_bridge.mavlink.identity import MAIN_AUTO, ModeError, mode_from_px4
+from gcs.modes import MAIN_AUTO
+from sim_bridge.mavlink.identity import ModeError, mode_from_px4
 from sim_bridge.mavlink.telemetry import STREAMABLE
 from sim_bridge.vehicle import ERROR, Outcome, Result
 

@@ -1,11 +1,8 @@
 """Who the simulated vehicle says it is: a PX4 quadrotor (docs/sim-vehicle.md, "Identity").
 
-HEARTBEAT: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode flags as PX4 sets them, and PX4's custom mode:
-the 32-bit custom_mode is the union of PX4's px4_custom_mode (px4_custom_mode.h):
-    custom_mode = main_mode << 16 | sub_mode << 24
-with main modes MANUAL=1, ALTCTL=2, POSCTL=3, AUTO=4, ACRO=5, OFFBOARD=6, STABILIZED=7 and the AUTO sub modes
-READY=1, TAKEOFF=2, LOITER=3, MISSION=4, RTL=5, LAND=6. MAVSDK, QGroundControl, pymavlink and MAVProxy decode the
-flight mode from exactly this (pymavlink: mavutil.interpret_px4_mode / px4_map).
+HEARTBEAT: MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, base_mode flags as PX4 sets them, and PX4's custom mode
+(px4_custom_mode.h, encoded by gcs.modes: main_mode << 16 | sub_mode << 24). MAVSDK, QGroundControl, pymavlink
+and MAVProxy decode the flight mode from exactly this (pymavlink: mavutil.interpret_px4_mode / px4_map).
 
 AUTOPILOT_VERSION advertises the protocols the vehicle speaks: MISSION_INT, COMMAND_INT, PARAM_ENCODE_BYTEWISE
 (PX4's parameter encoding; MAVSDK uses it for a PX4 autopilot) or PARAM_FLOAT when the parameter server says so,
@@ -20,10 +17,21 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-# PX4 main modes (px4_custom_mode.h)
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-# PX4 AUTO sub modes
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+from gcs.modes import (
+    MAIN_ACRO,
+    MAIN_ALTCTL,
+    MAIN_AUTO,
+    MAIN_MANUAL,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    MAIN_STABILIZED,
+    SUB_LAND,
+    SUB_LOITER,
+    SUB_MISSION,
+    SUB_RTL,
+    SUB_TAKEOFF,
+    encode_custom_mode,
+)
 
 _AUTO_FLAGS = (mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
                | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED)
@@ -82,17 +90,6 @@ _BY_NAME.update({"LOITER": Mode.LOITER, "HOLD": Mode.LOITER, "MISSION": Mode.MIS
 
 class ModeError(ValueError):
     """A (main, sub) mode pair the vehicle does not have."""
-
-
-def encode_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's px4_custom_mode union as the HEARTBEAT custom_mode (main in bits 16-23, sub in bits 24-31)."""
-    return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
-
-
-def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) from a HEARTBEAT custom_mode."""
-    c = int(custom_mode) & 0xFFFFFFFF
-    return (c >> 16) & 0xFF, (c >> 24) & 0xFF
 
 
 def mode_from_px4(main: int, sub: int = 0) -> Mode:

@@ -1,6 +1,7 @@
 """QGroundControl `.plan` missions as smooth references: the plan's NAV items become NED waypoints around home.
 
     plan_reference("survey.plan", speed=None, blend=..., tail=..., name=...) -> WaypointPath
+    mission_reference("circle" | "square" | "path.yaml" | "survey.plan", **kw) -> Reference   (any mission)
     mission_from_plan(plan, origin="<plan>", speed=None, ...) -> WaypointPath     (a gcs.plan.Plan already read)
 
 The plan is read by gcs.plan.read_plan (SimpleItems only). The result is a WaypointPath (minimum-jerk legs,
@@ -15,7 +16,7 @@ first item that has a position (then AMSL altitudes cannot be converted and are 
 home on the ground, (0, 0, 0), at rest.
 
 Projection. North and east from latitude and longitude by the local flat-earth (equirectangular)
-approximation about home, the built-in sim vehicle's own (sim_bridge.mavlink.mission.global_to_local: PX4's
+approximation about home, the built-in sim vehicle's own (gcs.mission_items.global_to_local: PX4's
 sphere, R = 6371000 m), so a .plan flown offboard and the same mission uploaded to the vehicle put every
 item at the same point:
     north = R * (lat - lat0),   east = R * cos(lat0) * wrap180(lon - lon0)      (angles in rad)
@@ -64,9 +65,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from gcs.plan import Plan, PlanError, read_plan
-from offboard.references.waypoints import PEAK_SPEED_FACTOR, WaypointError, WaypointPath
-from sim_bridge.mavlink.mission import (
+from gcs.mission_items import (
     DO_CHANGE_SPEED,
     EARTH_RADIUS,
     GLOBAL_FRAMES,
@@ -80,6 +79,8 @@ from sim_bridge.mavlink.mission import (
     MissionItem,
     global_to_local,
 )
+from gcs.plan import Plan, PlanError, read_plan
+from offboard.references.waypoints import PEAK_SPEED_FACTOR, WaypointError, WaypointPath
 
 __all__ = ["plan_reference", "mission_from_plan", "plan_to_ned", "PlanMissionError", "EARTH_RADIUS",
            "MAX_DISTANCE"]
@@ -358,3 +359,19 @@ def mission_from_plan(plan: Plan, *, origin: str = "<plan>", speed: float | None
     ref.home = home
     ref.knot_items = list(path.items)
     return ref
+
+
+def mission_reference(name_or_file: str | Path, **kw):
+    """Any mission a command line takes: a QGroundControl .plan (by path, or a shipped one by stem) here, every
+    other name or file through offboard.references.registry.make_reference."""
+    from offboard.references.registry import PLAN_SUFFIXES, make_reference
+    from offboard.references.waypoints import bundled_missions
+
+    text = str(name_or_file)
+    path = Path(text)
+    if path.suffix.lower() in PLAN_SUFFIXES:
+        return plan_reference(path, **kw)
+    shipped = bundled_missions().get(text)
+    if shipped is not None and shipped.suffix.lower() in PLAN_SUFFIXES:
+        return plan_reference(shipped, **kw)
+    return make_reference(name_or_file, **kw)

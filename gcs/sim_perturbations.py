@@ -1,5 +1,11 @@
 """Perturbations of the built-in simulated vehicle by name, as the SIM_* parameters that switch them on in
-flight (docs/sim-parameters.md). Used by the service's `perturbation` command and by `quadstation trial`.
+flight (docs/sim-parameters.md): the part of the vehicle's parameter interface a ground station addresses. Used
+by the service's `perturbation` command and by `quadstation trial`.
+
+Ranges are the vehicle's to enforce: it refuses an out-of-range PARAM_SET with its reason (gcs.params). A caller
+that knows the vehicle's table checks them before anything is sent (`limits=`: `quadstation trial` passes the
+built-in vehicle's sim_bridge.settings.param_limits). OFF holds each parameter's default, the value that switches
+its perturbation off (tests/test_sim_perturbations.py checks it against the vehicle's own table).
 
     perturbation_params("sine", {"frac": 0.05, "hz": 1.0})   -> {"SIM_SINE_FRAC": 0.05, "SIM_SINE_HZ": 1.0}
     clear_params()                                           -> every perturbation parameter at its default
@@ -10,8 +16,7 @@ flight (docs/sim-parameters.md). Used by the service's `perturbation` command an
 from __future__ import annotations
 
 import math
-
-from sim_bridge.settings import spec_of
+from collections.abc import Callable
 
 # name -> {field: parameter}; the first field is the one a bare "name" switches on (with its value below)
 PERTURBATIONS: dict[str, dict[str, str]] = {
@@ -35,13 +40,24 @@ SIZES = {"sine": ("frac",), "dcos": ("amp",), "wind": ("n", "e", "d"), "gust": (
          "rotor": ("rotor",), "noise": ("on",), "latency": ("ms",)}
 
 
+# every parameter above at the vehicle's default: the perturbation off (and its shape back to the default)
+OFF: dict[str, float] = {
+    "SIM_SINE_FRAC": 0.0, "SIM_SINE_HZ": 1.0, "SIM_SINE_MASK": 15.0, "SIM_DCOS_AMP": 0.0, "SIM_DCOS_HZ": 5.0,
+    "SIM_WIND_N": 0.0, "SIM_WIND_E": 0.0, "SIM_WIND_D": 0.0, "SIM_GUST_STD": 0.0, "SIM_GUST_TAU": 2.0,
+    "SIM_PAYLOAD_MASS": 1.0, "SIM_PAYLOAD_INER": 1.0, "SIM_ROTOR_FAIL": 0.0, "SIM_ROTOR_EFF": 0.8,
+    "SIM_NOISE_ON": 0.0, "SIM_NOISE_ANG": math.radians(0.2), "SIM_NOISE_RATE": math.radians(1.0),
+    "SIM_NOISE_POS": 0.005, "SIM_NOISE_VEL": 0.02, "SIM_LATENCY_MS": 0.0,
+}
+Limits = Callable[[str], tuple[float, float, str]]      # parameter -> (min, max, unit)
+
+
 class PerturbationError(ValueError):
     """An unknown perturbation, field or value."""
 
 
-def perturbation_params(name: str, params: dict | None = None) -> dict[str, float]:
+def perturbation_params(name: str, params: dict | None = None, *, limits: Limits | None = None) -> dict[str, float]:
     """The SIM_* parameter values for perturbation `name` with fields `params`; BARE[name] for its size unless
-    a size field (SIZES) is given."""
+    a size field (SIZES) is given. With `limits`, each value is checked against the vehicle's range too."""
     if name not in PERTURBATIONS:
         raise PerturbationError(f"unknown perturbation {name!r}; known: {', '.join(PERTURBATIONS)}")
     fields = PERTURBATIONS[name]
@@ -54,10 +70,11 @@ def perturbation_params(name: str, params: dict | None = None) -> dict[str, floa
             raise PerturbationError(f"perturbation {name!r} has no field {field!r}; fields: {', '.join(fields)}")
         if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
             raise PerturbationError(f"perturbation {name}.{field} must be a finite number (got {value!r})")
-        spec = spec_of(fields[field])
-        if not spec.min <= value <= spec.max:
-            raise PerturbationError(f"perturbation {name}.{field} = {value} is outside {spec.min:g}..{spec.max:g} "
-                                    f"({fields[field]}, {spec.unit or 'no unit'})")
+        if limits is not None:
+            lo, hi, unit = limits(fields[field])
+            if not lo <= value <= hi:
+                raise PerturbationError(f"perturbation {name}.{field} = {value} is outside {lo:g}..{hi:g} "
+                                        f"({fields[field]}, {unit or 'no unit'})")
         out[fields[field]] = float(value)
     return out
 
@@ -70,12 +87,12 @@ def clear_params(name: str | None = None) -> dict[str, float]:
         if n not in PERTURBATIONS:
             raise PerturbationError(f"unknown perturbation {n!r}; known: {', '.join(PERTURBATIONS)}")
         for param in PERTURBATIONS[n].values():
-            out[param] = float(spec_of(param).default)
+            out[param] = OFF[param]
     return out
 
 
-def parse_perturbation(text: str) -> tuple[str, dict[str, float]]:
-    """'name' or 'name:field=value,field=value' (the --perturbation option)."""
+def parse_perturbation(text: str, *, limits: Limits | None = None) -> tuple[str, dict[str, float]]:
+    """'name' or 'name:field=value,field=value' (the --perturbation option), checked (against `limits` too)."""
     name, _, rest = text.strip().partition(":")
     params: dict[str, float] = {}
     for part in filter(None, (p.strip() for p in rest.split(","))):
@@ -86,5 +103,5 @@ def parse_perturbation(text: str) -> tuple[str, dict[str, float]]:
             params[field.strip()] = float(value)
         except ValueError:
             raise PerturbationError(f"perturbation {text!r}: {value!r} is not a number") from None
-    perturbation_params(name, params)          # validate now
+    perturbation_params(name, params, limits=limits)          # validate now
     return name, params
