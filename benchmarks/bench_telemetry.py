@@ -10,7 +10,7 @@ Each case runs three processes that meet only over zenoh on loopback (and a four
 router mode):
 - the publisher (this process): N TelemetryPublishers, stepped together by a FixedRateLoop at 200 Hz; each
   period every vehicle publishes what the offboard service publishes per period (state, reference, control,
-  compensator with HPC's three loops, errors: payloads built by offboard.telemetry_out.period_payloads from a
+  compensator with HPC's three loops, errors: payloads built by offboard.service.records.period_payloads from a
   real hpc-erlsm step; the loop topic at 50 Hz; the display copies at 30 Hz per topic). The layouts:
   `--layout one` (the default): all N vehicles in this process, their samples leaving in one burst per period,
   the worst case for latency (one Python process could not keep N x 200 Hz sub-periods, tried);
@@ -103,7 +103,7 @@ def _period_messages():
     from offboard.controllers.registry import make_controller
     from offboard.model.vehicle import load_vehicle
     from offboard.references.registry import make_reference
-    from offboard.telemetry_out import desired_vector, tracking_error
+    from offboard.service.records import desired_vector, tracking_error
     from offboard.types import State
 
     v = load_vehicle("rolling-spider")
@@ -179,8 +179,8 @@ def publish_case(endpoint: str, listen: bool, names: list[str], express: bool = 
     from gcs.telemetry.bus import TelemetryPublisher
     from gcs.telemetry.schemas import LoopMsg, encode
     from gcs.telemetry.session import open_session
-    from offboard.loop import FixedRateLoop
-    from offboard.telemetry_out import period_payloads
+    from offboard.service.loop import FixedRateLoop
+    from offboard.service.records import period_payloads
 
     session = open_session("peer", listen=endpoint) if listen else open_session("peer", connect=endpoint)
     st, r, cmd, Xd, E = _period_messages()
@@ -418,7 +418,7 @@ def write_rate(samples: int, workdir: Path) -> dict:
     from gcs.telemetry.recorder import McapRecorder, read_messages
     from gcs.telemetry.schemas import encode
     from gcs.telemetry.session import open_session
-    from offboard.telemetry_out import period_payloads
+    from offboard.service.records import period_payloads
 
     st, r, cmd, Xd, E = _period_messages()
     msgs = period_payloads(1.0, st, r, cmd, level="torque", limits=[], compensator="hpc", Xd=Xd, E=E,

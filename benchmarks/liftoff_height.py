@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 
 from gcs.sim_perturbations import parse_perturbation
-from offboard.liftoff import GROUND_MODES
+from offboard.service.liftoff import GROUND_MODES
 from offboard.service_cli import run_trial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

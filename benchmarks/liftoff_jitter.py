@@ -28,12 +28,12 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as M
 
-from offboard.adapters import TorqueAdapter
 from offboard.controllers.registry import make_controller
 from offboard.controllers.switches import flown_options
 from offboard.model.vehicle import rolling_spider
 from offboard.references.base import quintic
-from offboard.state_estimate import StateAssembler
+from offboard.service.adapters import TorqueAdapter
+from offboard.service.state import StateAssembler
 from offboard.types import ReferenceSample
 from sim_bridge.mavlink.identity import Identity, Mode
 from sim_bridge.mavlink.offboard import parse_actuator

@@ -23,8 +23,8 @@ import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from offboard.controllers.switches import SWITCH_CHOICES
-from offboard.flight import MissionThread
 from offboard.service import OffboardService, ServiceConfig
+from offboard.service.flight import MissionThread
 from sim_bridge.process import start_offboard_sim
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -11,7 +11,6 @@ reason right after the ACK). No ACK at all raises CommandTimeout.
 from __future__ import annotations
 
 import math
-import time
 
 from gcs.link import Link, M, command_name, result_name
 
@@ -57,29 +56,29 @@ class CommandClient:
         def is_ack(m) -> bool:
             return m.command == cmd and getattr(m, "target_system", 0) in (0, self.link.sysid)
 
-        t0 = time.monotonic()
+        t0 = self.link.clock.now()
         attempt = 0
         with self.link.texts(self.target_sysid) as texts, \
                 self.link.expect("COMMAND_ACK", is_ack, sysid=self.target_sysid) as acks:
             self.link.send(make(0))
             self.stats["sent"] += 1
-            deadline = time.monotonic() + timeout
+            deadline = self.link.clock.now() + timeout
             in_progress = False
             while True:
                 ack = acks.wait_until(deadline)
                 if ack is None:
                     if in_progress or attempt >= retries:
                         self.stats["timeouts"] += 1
-                        raise CommandTimeout(cmd, attempt + 1, time.monotonic() - t0)
+                        raise CommandTimeout(cmd, attempt + 1, self.link.clock.now() - t0)
                     attempt += 1
                     self.stats["retransmissions"] += 1
                     self.link.send(make(min(attempt, 255)))
-                    deadline = time.monotonic() + timeout
+                    deadline = self.link.clock.now() + timeout
                     continue
                 result = int(ack.result)
                 if result == M.MAV_RESULT_IN_PROGRESS:
                     in_progress = True
-                    deadline = time.monotonic() + timeout
+                    deadline = self.link.clock.now() + timeout
                     continue
                 if result == M.MAV_RESULT_ACCEPTED:
                     self.stats["accepted"] += 1

@@ -7,12 +7,17 @@ HEARTBEAT, vehicle discovery and per-vehicle link health (docs/gcs.md).
         link.send(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
         reply = ack.wait(1.0)
 
-Threading model: one daemon thread per Link ("reader") waits on the transport with select() until the next
-absolute deadline (time.monotonic()) of our HEARTBEAT or of the 10 Hz health check, parses every frame with
-pymavlink's v20 `common` dialect, updates the vehicle table, then hands the message to each matching
-subscription: callbacks run on the reader thread (keep them short and never block or wait in them), while
-expectations (`expect`, `wait`) queue the message for the caller's thread. `send()` may be called from any
-thread (a lock serialises packing and the sequence number).
+Threading model: on the wall clock (gcs.clock.WALL, the default) one daemon thread per Link ("reader") waits on
+the transport with select() until the next absolute deadline (time.monotonic()) of our HEARTBEAT or of the 10 Hz
+health check, parses every frame with pymavlink's v20 `common` dialect, updates the vehicle table, then hands the
+message to each matching subscription: callbacks run on the reader thread (keep them short and never block or
+wait in them), while expectations (`expect`, `wait`) queue the message for the caller's thread. `send()` may be
+called from any thread (a lock serialises packing and the sequence number).
+
+On a driven clock (gcs.clock.DrivenClock: a lockstep trial's, or the virtual world's) there is no reader thread:
+whoever waits on the clock reads (`poll()`, from the clock's step) and the link's own HEARTBEAT and health check
+run on that clock's time (`housekeeping()`). Every time the link takes (HEARTBEAT ages, waits) is the clock's.
+A `transport` object replaces the socket (the virtual world's in-memory link: write(buf, target) and close()).
 
 Wait semantics: a message is delivered to an expectation only if it was parsed after the expectation was
 registered. `Link.expect(...)` registers at once (before the request is sent), so a reply that arrives between
@@ -30,12 +35,14 @@ import select
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from gcs.clock import WALL  # noqa: E402
 from gcs.realtime import RealtimeResult, check_priority, request_realtime  # noqa: E402
 
 M = mavlink2
@@ -250,6 +257,31 @@ class _Serial:
         self.port.close()
 
 
+class MemoryTransport:
+    """An in-memory transport for a driven clock (the virtual world): write() hands each frame to `sink`, and the
+    world brings the peer's bytes in with Link.deliver(). Not selectable: its link never has a reader thread."""
+
+    def __init__(self, sink: Callable[[bytes], None], name: str = "memory"):
+        self.sink = sink
+        self.local = (name, 0)
+        self.shut = False
+
+    def fileno(self) -> int:
+        raise OSError("an in-memory transport has no file descriptor (deliver() brings its bytes)")
+
+    def read(self) -> list:
+        return []
+
+    def write(self, buf: bytes, target: int = 0) -> bool:
+        if self.shut:
+            return False
+        self.sink(bytes(buf))
+        return True
+
+    def close(self) -> None:
+        self.shut = True
+
+
 # --- vehicles, events, subscriptions ------------------------------------------------------------------------------
 @dataclass
 class VehicleInfo:
@@ -262,7 +294,7 @@ class VehicleInfo:
     base_mode: int
     custom_mode: int
     system_status: int
-    last_heard: float            # time.monotonic() of the last HEARTBEAT
+    last_heard: float            # the link's clock at the last HEARTBEAT
     link_ok: bool = True
     heartbeats: int = 0
 
@@ -283,7 +315,7 @@ class VehicleInfo:
 class LinkEvent:
     kind: str                    # "vehicle-found" | "link-lost" | "link-regained" | "transport-closed"
     sysid: int
-    t: float                     # time.monotonic()
+    t: float                     # the link's clock
     detail: str = ""
 
 
@@ -328,15 +360,12 @@ class Expectation:
         self.queue.put(msg)
 
     def wait(self, timeout: float):
-        """The next matching message, or None after timeout seconds."""
-        try:
-            return self.queue.get(timeout=max(0.0, float(timeout)))
-        except queue.Empty:
-            return None
+        """The next matching message, or None after timeout seconds (of the link's clock)."""
+        return self.link.clock.take(self.queue, timeout)
 
     def wait_until(self, deadline: float):
-        """The next matching message before the time.monotonic() deadline, or None."""
-        return self.wait(deadline - time.monotonic())
+        """The next matching message before the deadline (the link's clock), or None."""
+        return self.wait(deadline - self.link.clock.now())
 
     def drain(self) -> list:
         out = []
@@ -385,27 +414,23 @@ class TextCollector:
         self.link, self.sysid = link, sysid
         self.items: list[StatusText] = []
         self._lock = threading.Lock()
-        self._event = threading.Event()
 
     def _add(self, st: StatusText) -> None:
         if self.sysid is None or st.sysid == self.sysid:
             with self._lock:
                 self.items.append(st)
-            self._event.set()
 
     def wait(self, timeout: float, contains: str | None = None) -> StatusText | None:
         """The first collected text (containing `contains` if given), waiting up to timeout for it."""
-        end = time.monotonic() + max(0.0, timeout)
-        while True:
+        def first():
             with self._lock:
                 for st in self.items:
                     if contains is None or contains in st.text:
                         return st
-                self._event.clear()
-            left = end - time.monotonic()
-            if left <= 0:
-                return None
-            self._event.wait(left)
+            return None
+
+        self.link.clock.wait_for(lambda: first() is not None, timeout)
+        return first()
 
     def close(self) -> None:
         self.link._remove_texts(self)
@@ -441,14 +466,16 @@ class Link:
 
     def __init__(self, url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
                  heartbeat_hz: float = 1.0, mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
-                 on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None):
+                 on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None,
+                 clock=WALL, transport=None):
         self.priority = check_priority(priority)
         self.realtime: RealtimeResult | None = None   # what the reader thread got (priority given)
         if not 1 <= int(sysid) <= 255 or not 0 <= int(compid) <= 255:
             raise ValueError(f"sysid must be 1..255 and compid 0..255 (got {sysid}, {compid})")
         if not (heartbeat_hz >= 0 and timeout > 0):
             raise ValueError("heartbeat_hz must be >= 0 and timeout > 0")
-        self.url = parse_url(url)
+        self.clock = clock
+        self.url = Url("memory", str(url), 0) if transport is not None else parse_url(url)
         self.sysid, self.compid, self.mav_type = int(sysid), int(compid), int(mav_type)
         self.heartbeat_period = 1.0 / heartbeat_hz if heartbeat_hz > 0 else None
         self.timeout = float(timeout)
@@ -457,7 +484,9 @@ class Link:
         self.counters = Counters()
         self._vehicles: dict[int, VehicleInfo] = {}
         self._latest: dict[tuple[int, str], object] = {}
-        if self.url.scheme in ("udpin", "udpout"):
+        if transport is not None:
+            self._t = transport
+        elif self.url.scheme in ("udpin", "udpout"):
             self._t = _Udp(self.url, peer_timeout=self.timeout)
         elif self.url.scheme == "tcp":
             self._t = _Tcp(self.url)
@@ -476,8 +505,14 @@ class Link:
         self._chunks: dict[tuple[int, int, int], list] = {}
         self._vehicle_cond = threading.Condition()
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=f"gcs-link-{self.url.scheme}", daemon=True)
-        self._thread.start()
+        self._inbox: deque = deque()              # datagrams read and not yet dispatched (poll)
+        now = self.clock.now()
+        self._next_hb = now if self.heartbeat_period else float("inf")
+        self._next_health = now + HEALTH_PERIOD
+        self._thread = None
+        if not getattr(clock, "driven", False):
+            self._thread = threading.Thread(target=self._run, name=f"gcs-link-{self.url.scheme}", daemon=True)
+            self._thread.start()
 
     # --- properties ----------------------------------------------------------------------------------------
     @property
@@ -602,19 +637,29 @@ class Link:
     # --- vehicles -----------------------------------------------------------------------------------------------
     def wait_vehicle(self, sysid: int | None = None, timeout: float = 5.0) -> VehicleInfo | None:
         """A vehicle (that system, or any) whose HEARTBEAT has been heard and whose link is up, or None."""
-        end = time.monotonic() + timeout
-        with self._vehicle_cond:
-            while True:
+        def found() -> VehicleInfo | None:
+            with self._vehicle_cond:
                 for sid, info in self._vehicles.items():
                     if (sysid is None or sid == sysid) and info.link_ok:
                         return info
+            return None
+
+        if self.clock.driven:
+            self.clock.wait_for(lambda: found() is not None or self.closed, timeout)
+            return found()
+        end = time.monotonic() + timeout
+        with self._vehicle_cond:
+            while True:
+                info = found()
+                if info is not None:
+                    return info
                 left = end - time.monotonic()
                 if left <= 0 or self.closed:
                     return None
                 self._vehicle_cond.wait(left)
 
     def _event(self, kind: str, sysid: int, detail: str = "") -> None:
-        ev = LinkEvent(kind, sysid, time.monotonic(), detail)
+        ev = LinkEvent(kind, sysid, self.clock.now(), detail)
         try:
             self.events.put_nowait(ev)
         except queue.Full:
@@ -665,26 +710,55 @@ class Link:
             self._event("link-lost", sid, f"no HEARTBEAT for {age:.1f} s")
 
     # --- the reader thread -------------------------------------------------------------------------------------
+    def housekeeping(self) -> float:
+        """Our HEARTBEAT and the health check when due (the link's clock); the next time one is due."""
+        now = self.clock.now()
+        if now >= self._next_hb:
+            self.send_heartbeat()
+            self._next_hb += self.heartbeat_period
+            if self._next_hb < now:               # stalled: re-synchronise instead of bursting
+                self._next_hb = now + self.heartbeat_period
+        if now >= self._next_health:
+            self._check_health(now)
+            self._next_health += HEALTH_PERIOD
+            if self._next_health < now:
+                self._next_health = now + HEALTH_PERIOD
+        return min(self._next_hb, self._next_health)
+
+    def poll(self, timeout: float) -> bool:
+        """A driven clock's step: parse and dispatch the next datagram (or TCP chunk), waiting up to `timeout` wall
+        seconds for one. One at a time, so the waits the clock checks between steps see the same sequence of
+        datagrams however many were waiting (the reader thread reads them in batches). False once the transport
+        is closed."""
+        if self._stop.is_set():
+            return False
+        if not self._inbox:
+            try:
+                ready, _, _ = select.select([self._t.fileno()], [], [], max(0.0, timeout))
+            except (OSError, ValueError):
+                return False
+            if ready:
+                self._inbox.extend(self._t.read())
+                if getattr(self._t, "closed", False) and not self._inbox:
+                    self._event("transport-closed", 0, "the peer closed the connection")
+                    return False
+        if self._inbox:
+            data, addr = self._inbox.popleft()
+            self._feed(data, addr)
+        return True
+
+    def deliver(self, data: bytes) -> None:
+        """Bytes from an in-memory transport (the virtual world), parsed and dispatched at once."""
+        if not self._stop.is_set():
+            self._feed(data)
+
     def _run(self) -> None:
         if self.priority is not None:      # a control loop that waits on this thread's measurements runs under
             self.realtime = request_realtime(self.priority)     # SCHED_FIFO: so must the thread (gcs.realtime)
-        now = time.monotonic()
-        next_hb = now if self.heartbeat_period else float("inf")
-        next_health = now + HEALTH_PERIOD
         fd = self._t.fileno()
         while not self._stop.is_set():
-            now = time.monotonic()
-            if now >= next_hb:
-                self.send_heartbeat()
-                next_hb += self.heartbeat_period
-                if next_hb < now:                 # stalled: re-synchronise instead of bursting
-                    next_hb = now + self.heartbeat_period
-            if now >= next_health:
-                self._check_health(now)
-                next_health += HEALTH_PERIOD
-                if next_health < now:
-                    next_health = now + HEALTH_PERIOD
-            wait = max(0.0, min(next_hb, next_health) - time.monotonic())
+            due = self.housekeeping()
+            wait = max(0.0, due - time.monotonic())
             try:
                 ready, _, _ = select.select([fd], [], [], min(wait, 0.5))
             except (OSError, ValueError):
@@ -715,7 +789,7 @@ class Link:
             self._dispatch(msg)
 
     def _dispatch(self, msg) -> None:
-        now = time.monotonic()
+        now = self.clock.now()
         kind = msg.get_type()
         with self._sub_lock:
             filters = list(self._filters)
@@ -778,8 +852,9 @@ class Link:
         if self._stop.is_set():
             return
         self._stop.set()
-        if self._thread.is_alive() and threading.current_thread() is not self._thread:
-            self._thread.join(timeout=2.0)
+        th = self._thread
+        if th is not None and th.is_alive() and threading.current_thread() is not th:
+            th.join(timeout=2.0)
         self._t.close()
         with self._vehicle_cond:
             self._vehicle_cond.notify_all()
@@ -797,11 +872,13 @@ class Link:
 
 def connect(url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, heartbeat_hz: float = 1.0,
             mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
-            on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None) -> Link:
+            on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None, clock=WALL,
+            transport=None) -> Link:
     """Open a MAVLink 2 link (see URL_FORMS); `timeout` is the HEARTBEAT silence that makes a vehicle lost;
-    `priority`: SCHED_FIFO for the reader thread (gcs.realtime), the outcome in link.realtime."""
+    `priority`: SCHED_FIFO for the reader thread (gcs.realtime), the outcome in link.realtime; `clock` and
+    `transport`: see the module docstring."""
     return Link(url, sysid=sysid, compid=compid, heartbeat_hz=heartbeat_hz, mav_type=mav_type, timeout=timeout,
-                on_event=on_event, priority=priority)
+                on_event=on_event, priority=priority, clock=clock, transport=transport)
 
 
 def command_name(cmd: int) -> str:

@@ -15,7 +15,6 @@ degE7 for global frames, metres * 1e4 for MAV_FRAME_LOCAL_NED; z in metres). Upl
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 from gcs.link import Link, M, result_name
@@ -110,7 +109,7 @@ class MissionClient:
             req = M.MAVLink_mission_request_list_message(ts, tc, MISSION)
             for _ in range(retries + 1):
                 self.link.send(req)
-                end = time.monotonic() + timeout
+                end = self.link.clock.now() + timeout
                 while count is None:
                     msg = exp.wait_until(end)
                     if msg is None:
@@ -127,7 +126,7 @@ class MissionClient:
                 item = None
                 for _ in range(retries + 1):
                     self.link.send(M.MAVLink_mission_request_int_message(ts, tc, seq, MISSION))
-                    end = time.monotonic() + timeout
+                    end = self.link.clock.now() + timeout
                     while True:
                         msg = exp.wait_until(end)
                         if msg is None:
@@ -170,7 +169,7 @@ class MissionClient:
         with self.link.expect("MISSION_CURRENT", sysid=ts) as exp, self.link.texts(ts) as texts:
             for _ in range(retries + 1):
                 self.link.send(M.MAVLink_mission_set_current_message(ts, tc, seq))
-                end = time.monotonic() + timeout
+                end = self.link.clock.now() + timeout
                 while True:
                     msg = exp.wait_until(end)
                     if msg is None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import math
 import struct
-import time
 from dataclasses import dataclass
 
 from gcs.link import Link, M
@@ -131,15 +130,15 @@ class ParamClient:
     # --- fetch all ------------------------------------------------------------------------------------------------
     def fetch_all(self, timeout: float = 10.0, *, gap: float = 0.3, batch: int = 20) -> dict[str, Param]:
         """Every parameter; re-requests missing indices after a `gap` s pause in the stream."""
-        deadline = time.monotonic() + timeout
+        deadline = self.link.clock.now() + timeout
         got: dict[int, Param] = {}
         count = None
         with self._expect_values() as exp:
             self.link.send(M.MAVLink_param_request_list_message(self.target_sysid, self.target_compid))
             self.stats["list_requests"] += 1
-            last_new = time.monotonic()
+            last_new = self.link.clock.now()
             while True:
-                now = time.monotonic()
+                now = self.link.clock.now()
                 if now >= deadline:
                     missing = sorted(set(range(count)) - set(got)) if count is not None else []
                     raise ParamTimeout(f"fetch_all: {len(got)} of {count if count is not None else '?'} "
@@ -151,7 +150,7 @@ class ParamClient:
                         count = int(msg.param_count)
                     if p.index < 65535 and p.index not in got:
                         got[p.index] = p
-                        last_new = time.monotonic()
+                        last_new = self.link.clock.now()
                     if count is not None and len(got) >= count:
                         self.count = count
                         return dict(self.cache)
@@ -164,7 +163,7 @@ class ParamClient:
                         self.link.send(M.MAVLink_param_request_read_message(
                             self.target_sysid, self.target_compid, b"", i))
                         self.stats["rerequested"] += 1
-                last_new = time.monotonic()
+                last_new = self.link.clock.now()
 
     # --- one parameter -------------------------------------------------------------------------------------------
     def get(self, name: str, *, refresh: bool = False, timeout: float = 1.0, retries: int = 2) -> float | int:
@@ -181,9 +180,9 @@ class ParamClient:
                 self.link.send(M.MAVLink_param_request_read_message(
                     self.target_sysid, self.target_compid, name.encode("ascii"), -1))
                 self.stats["reads"] += 1
-                end = time.monotonic() + timeout
-                while time.monotonic() < end:
-                    msg = exp.wait(min(0.05, max(0.0, end - time.monotonic())))
+                end = self.link.clock.now() + timeout
+                while self.link.clock.now() < end:
+                    msg = exp.wait(min(0.05, max(0.0, end - self.link.clock.now())))
                     if msg is not None:
                         return self._store(msg)
                     e = err.wait(0)
@@ -211,9 +210,9 @@ class ParamClient:
                 self.link.send(M.MAVLink_param_set_message(self.target_sysid, self.target_compid,
                                                            name.encode("ascii"), raw, int(param_type)))
                 self.stats["sets"] += 1
-                end = time.monotonic() + timeout
-                while time.monotonic() < end:
-                    msg = exp.wait(min(0.05, max(0.0, end - time.monotonic())))
+                end = self.link.clock.now() + timeout
+                while self.link.clock.now() < end:
+                    msg = exp.wait(min(0.05, max(0.0, end - self.link.clock.now())))
                     e = err.wait(0)
                     if msg is not None:
                         p = self._store(msg)

@@ -10,7 +10,7 @@ sched_setscheduler with pid 0 to the calling thread only). It needs CAP_SYS_NICE
 the priority (e.g. `@realtime - rtprio 50` in /etc/security/limits.conf); without, the thread keeps its normal
 priority and the reason is returned, never raised: a loop that cannot get real time still flies.
 
-Safety: both threads sleep between periods, and their only busy wait is bounded (offboard.loop.DEFAULT_SPIN);
+Safety: both threads sleep between periods, and their only busy wait is bounded (offboard.service.loop.DEFAULT_SPIN);
 the kernel's RT throttling (sched_rt_runtime_us, 95 % by default) keeps a runaway thread from locking a core.
 """
 

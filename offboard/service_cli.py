@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
 from offboard.controllers.switches import SWITCH_CHOICES
-from offboard.liftoff import GROUND_MODES
+from offboard.service.liftoff import GROUND_MODES
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 AXES = ("phi", "theta", "psi", "x", "y", "z")
@@ -234,7 +234,7 @@ def offboard_main(argv) -> int:
             print("ready: waiting for a line on stdin to fly", flush=True)
             if not sys.stdin.readline():
                 raise ServiceError("stdin closed before the go")
-        from offboard.flight import fly_mission
+        from offboard.service.flight import fly_mission
         result = fly_mission(svc, args.mission, duration=args.duration, ready_timeout=args.ready_timeout, say=say,
                              land=not args.stay)
         if args.stay:
@@ -362,8 +362,8 @@ def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, p
     (s of mission): also "rms_from", the RMS over the mission from then on (e.g. after a liftoff transient);
     service_options: more ServiceConfig fields (e.g. liftoff_height)."""
     from gcs.sim_perturbations import perturbation_params
-    from offboard.flight import fly_mission
     from offboard.service import OffboardService, ServiceConfig, ServiceError
+    from offboard.service.flight import fly_mission
     from sim_bridge.process import SimProcess, free_port
 
     params = {"SIM_SEED": seed}

@@ -154,7 +154,7 @@ def main(argv) -> int:
             for m in members:            # together, once the recorder and the web view are up (their start-up
                 m.go()                   # CPU is kept out of the take-off)
             if flying and not fleet:
-                from offboard.flight import fly_mission
+                from offboard.service.flight import fly_mission
                 result = fly_mission(services[0], args.mission, land=False, say=say)
                 print(result_line(services[0], args.mission, args.controller, result), flush=True)
             while time.monotonic() < end or (flying and not all(m.mission_done for m in members)):

@@ -124,11 +124,17 @@ class SimConfig:
 
 
 class VehicleRuntime:
-    """One vehicle with its links and MAVLink services, and the loop that runs them."""
+    """One vehicle with its links and MAVLink services, and the loop that runs them.
 
-    def __init__(self, index: int, config: SimConfig, description: Vehicle):
+    `endpoints` [(name, endpoint)] replace the configured sockets and `clock` time.monotonic: the virtual world
+    (offboard.virtual) runs a vehicle on in-memory endpoints and its own clock, calling tick(), service() and
+    deliver() itself instead of run()."""
+
+    def __init__(self, index: int, config: SimConfig, description: Vehicle, *, clock=time.monotonic,
+                 endpoints=None):
         self.index = index
         self.config = config
+        self.clock = clock
         self.sysid = config.sysid + index
         self.compid = config.compid
         home = ned_to_global(config.home, (0.0, VEHICLE_SPACING * index, 0.0))
@@ -140,11 +146,16 @@ class VehicleRuntime:
             settings.set(name, value)
         self.identity = Identity(self.sysid, self.compid, "bytewise")
         self.telemetry = Telemetry(self.vehicle, self.identity)
-        self.commands = CommandHandler(self.vehicle, self.identity, self.telemetry)
+        self.commands = CommandHandler(self.vehicle, self.identity, self.telemetry, clock=clock)
         self._reply_link: Link | None = None
         self.links: list[Link] = []
         try:
-            self._open_links()
+            if endpoints is None:
+                self._open_links()
+            else:
+                self.links = [Link(name, ep, self.sysid, self.compid) for name, ep in endpoints]
+                for link in self.links:
+                    link.telemetry = StreamScheduler(self.vehicle.dt)
         except OSError:
             self.close()
             raise
@@ -163,10 +174,10 @@ class VehicleRuntime:
         self.lockstep_ticks = 0
         self.messages_handled = 0
         self.errors = 0
-        self.t_start = time.monotonic()
+        self.t_start = clock()
         self._stop = threading.Event()
         self.thread: threading.Thread | None = None
-        self._load_window = (time.monotonic(), 0.0)
+        self._load_window = (clock(), 0.0)
 
     # --- links --------------------------------------------------------------------------------------------
     def _open_links(self) -> None:
@@ -231,7 +242,7 @@ class VehicleRuntime:
         """The vehicle's boot clock in ns (TIMESYNC): wall time since start, or simulated time in lockstep."""
         if self.config.lockstep:
             return int(self.vehicle.t * 1e9)
-        return int((time.monotonic() - self.t_start) * self.config.speed * 1e9)
+        return int((self.clock() - self.t_start) * self.config.speed * 1e9)
 
     def handle(self, link: Link, msg) -> None:
         """One received message (any exception is counted and swallowed: nothing a client sends stops us)."""
@@ -274,7 +285,7 @@ class VehicleRuntime:
             if msg.target_system == 0:
                 link.send(M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
             return
-        now = time.monotonic()
+        now = self.clock()
         if self.params.handle(msg, now):
             return
         if self.mission.handle(msg, now):
@@ -383,13 +394,19 @@ class VehicleRuntime:
             self.vehicle.say(3, f"service error: {exc}"[:100])
 
     def _receive(self, ready) -> None:
-        now = time.monotonic()
+        now = self.clock()
         for sock in ready:
             link = self._sock_link.get(sock)
             if link is None:
                 continue
             for msg in link.receive(sock, now):
                 self.handle(link, msg)
+        self.flush_statustext()
+
+    def deliver(self, link: Link, data: bytes) -> None:
+        """One datagram that reached `link` (an in-memory endpoint's): decoded and handled at once."""
+        for msg in link.decode(data, None, self.clock()):
+            self.handle(link, msg)
         self.flush_statustext()
 
     def _sockets(self) -> list:

@@ -1,4 +1,4 @@
-"""offboard.adapters and offboard.state_estimate: message fields against hand-worked values, then an end-to-end
+"""offboard.service.adapters and offboard.service.state: message fields against hand-worked values, then an end-to-end
 hover at 1 m against an in-process `quadstation sim` over loopback UDP in real time: StateAssembler + controller
 + adapter + FixedRateLoop at 200 Hz, hpc-erlsm with TorqueAdapter and erlsm with PX4AttitudeAdapter.
 The hover bounds (z error RMS < 2 cm, max < 5 cm, horizontal < 10 cm) are loose against the measured
@@ -16,7 +16,12 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 from sim_peer import Client
 
-from offboard.adapters import (
+from offboard.controllers.registry import make_controller
+from offboard.controllers.switches import flown_options
+from offboard.model.rotation import body_to_euler_rates, rotation_matrix
+from offboard.model.vehicle import rolling_spider
+from offboard.references.base import quintic
+from offboard.service.adapters import (
     MASK_POSITION_HOLD,
     MASK_RATES_IGNORED,
     MASK_VELOCITY_HOLD,
@@ -27,13 +32,8 @@ from offboard.adapters import (
     TorqueAdapter,
     quaternion_from_euler,
 )
-from offboard.controllers.registry import make_controller
-from offboard.controllers.switches import flown_options
-from offboard.loop import FixedRateLoop
-from offboard.model.rotation import body_to_euler_rates, rotation_matrix
-from offboard.model.vehicle import rolling_spider
-from offboard.references.base import quintic
-from offboard.state_estimate import StateAssembler
+from offboard.service.loop import FixedRateLoop
+from offboard.service.state import StateAssembler
 from offboard.types import Command, ReferenceSample, State
 from sim_bridge.mavlink.offboard import parse_actuator, parse_attitude, parse_local_ned
 

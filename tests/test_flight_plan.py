@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.flight_plan import FlightPlan
 from offboard.references.circle import Circle
+from offboard.service.flight_plan import FlightPlan
 
 
 def test_the_mission_window_is_half_open_like_the_reference():

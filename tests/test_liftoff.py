@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from offboard.liftoff import CAP, FLOOR, LiftoffDetector
+from offboard.service.liftoff import CAP, FLOOR, LiftoffDetector
 
 
 def _ground(det: LiftoffDetector, heights) -> None:
@@ -66,7 +66,7 @@ def test_a_fixed_threshold_and_bad_input():
 
 def test_the_ground_mode_of_each_stack():
     from offboard.controllers.registry import make_controller
-    from offboard.liftoff import ground_mode
+    from offboard.service.liftoff import ground_mode
 
     def mode(stack, **options):
         return ground_mode("auto", getattr(make_controller(stack, **options), "compensator", None))

@@ -1,4 +1,4 @@
-"""offboard.loop.FixedRateLoop with real timing on this machine: rate, missed deadlines, no drift, stats, stop.
+"""offboard.service.loop.FixedRateLoop with real timing on this machine: rate, missed deadlines, no drift, stats, stop.
 
 Bounds: at 200 Hz for 3 s the achieved rate is asserted within 5 % of 200 Hz and the missed fraction (skipped
 deadlines / deadlines due) at most 5 % (30 of 600 periods). On the shared 2-core machine a step misses its next
@@ -17,7 +17,7 @@ import time
 
 import pytest
 
-from offboard.loop import FixedRateLoop, LoopTick
+from offboard.service.loop import FixedRateLoop, LoopTick
 
 
 @pytest.mark.realtime

@@ -18,8 +18,8 @@ from sim_peer import Client, wait_text
 from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
-from offboard.flight import MissionThread, fly_mission
 from offboard.service import ConfigError, OffboardService, PeriodLog, ServiceConfig
+from offboard.service.flight import MissionThread, fly_mission
 from offboard.service_cli import offboard_main, trial_main
 from sim_bridge.process import free_port, quadstation_command, start_offboard_sim, terminate
 

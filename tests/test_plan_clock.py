@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from offboard.flight_plan import FlightPlan
-from offboard.plan_clock import PausedPlan
 from offboard.references.registry import make_reference
+from offboard.service.flight_plan import FlightPlan
+from offboard.service.plan_clock import PausedPlan
 
 
 def _mission():

@@ -16,7 +16,7 @@ import time
 import pytest
 
 from gcs.realtime import check_priority, cpu_times, current_policy, request_realtime, steal_percent
-from offboard.loop import FixedRateLoop
+from offboard.service.loop import FixedRateLoop
 from sim_bridge.process import ROOT, free_port, quadstation_command
 
 
@@ -75,7 +75,7 @@ def test_no_priority_changes_nothing():
 
 
 def test_refused_real_time_is_reported_and_the_loop_still_runs():
-    code = ("from offboard.loop import FixedRateLoop\n"
+    code = ("from offboard.service.loop import FixedRateLoop\n"
             "loop = FixedRateLoop(200.0, lambda t: None, priority=20)\n"
             "loop.start(duration=0.2); loop._thread.join(2.0)\n"
             "print(loop.realtime.granted, loop.ticks, loop.realtime.detail)\n")

@@ -246,8 +246,8 @@ def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
     report from the recording alone gives the service's own RMS, axis by axis, plus the per-phase rows and the
     plots."""
     from gcs.telemetry.report import load_flights, rms_table
+    from offboard.service.records import RunningRms  # noqa: F401 - the rule the report's "mission" row follows
     from offboard.service_cli import run_trial
-    from offboard.telemetry_out import RunningRms  # noqa: F401 - the rule the report's "mission" row follows
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_session = open_session("peer", listen=endpoint)

@@ -79,7 +79,8 @@ def from_int(msg, home_alt: float) -> Command:
 class CommandHandler:
     """Executes commands on a SimVehicle and answers them on the link they came from."""
 
-    def __init__(self, vehicle, identity, telemetry):
+    def __init__(self, vehicle, identity, telemetry, *, clock=time.monotonic):
+        self.clock = clock
         self.vehicle = vehicle
         self.identity = identity
         self.telemetry = telemetry
@@ -98,7 +99,7 @@ class CommandHandler:
             return False
         self.counts["received"] += 1
         key = (cmd.src, cmd.command)
-        now = time.monotonic()
+        now = self.clock()
         prev = self._recent.get(key)
         same = tuple(None if math.isnan(x) else x for x in cmd.params)      # NaN == NaN here
         if cmd.confirmation > 0 and prev is not None and prev[0] == same and now - prev[2] < RETRANSMIT_WINDOW:

@@ -328,6 +328,37 @@ class TcpServerEndpoint:
         return f"tcp server {self._local[0]}:{self.local_port} ({len(self.clients)} clients)"
 
 
+class MemoryEndpoint:
+    """An in-memory endpoint (the virtual world, offboard.virtual): send() hands each datagram to `sink`; what the
+    peer sends comes in through VehicleRuntime.deliver(). No socket."""
+
+    kind = "memory"
+
+    def __init__(self, sink, name: str = "memory"):
+        self.sink = sink
+        self.name = name
+
+    @property
+    def local_port(self) -> int:
+        return 0
+
+    def sockets(self) -> list:
+        return []
+
+    def readable(self, sock) -> list:
+        return []
+
+    def send(self, buf: bytes) -> bool:
+        self.sink(bytes(buf))
+        return True
+
+    def close(self) -> None:
+        pass
+
+    def describe(self) -> str:
+        return f"in-memory ({self.name})"
+
+
 # --- a link: endpoint + codec + counters ---------------------------------------------------------------------------
 
 class Link:
@@ -389,24 +420,30 @@ class Link:
         """Decode what `sock` has; drop (and count) messages addressed to another system or component."""
         out = []
         for data, stream_key in self.endpoint.readable(sock):
-            if stream_key is None:
-                msgs = self.codec.decode_datagram(data)
-            else:
-                codec = self._stream_codecs.get(stream_key)
-                if codec is None:
-                    codec = self._stream_codecs[stream_key] = FrameCodec(self.sysid, self.compid, self.counters)
-                if not data:
-                    codec.close_stream()
-                    self._stream_codecs.pop(stream_key, None)
-                    continue
-                msgs = codec.decode_stream(data)
-            for m in msgs:
-                ts, tc = target_of(m)
-                if (ts is not None and ts not in (0, self.sysid)) or (tc is not None and tc not in (0, self.compid)):
-                    self.counters.wrong_target += 1
-                    continue
-                self.heard[m.get_srcSystem()] = now
-                out.append(m)
+            out += self.decode(data, stream_key, now)
+        return out
+
+    def decode(self, data: bytes, stream_key, now: float) -> list:
+        """The messages of one datagram (stream_key None) or of a TCP client's next bytes, addressed to us."""
+        if stream_key is None:
+            msgs = self.codec.decode_datagram(data)
+        else:
+            codec = self._stream_codecs.get(stream_key)
+            if codec is None:
+                codec = self._stream_codecs[stream_key] = FrameCodec(self.sysid, self.compid, self.counters)
+            if not data:
+                codec.close_stream()
+                self._stream_codecs.pop(stream_key, None)
+                return []
+            msgs = codec.decode_stream(data)
+        out = []
+        for m in msgs:
+            ts, tc = target_of(m)
+            if (ts is not None and ts not in (0, self.sysid)) or (tc is not None and tc not in (0, self.compid)):
+                self.counters.wrong_target += 1
+                continue
+            self.heard[m.get_srcSystem()] = now
+            out.append(m)
         return out
 
     def close(self) -> None:

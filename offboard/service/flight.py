@@ -16,10 +16,14 @@ import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from offboard.service import OffboardService, ServiceError
+from offboard.service.config import ServiceError
+
+if TYPE_CHECKING:
+    from offboard.service.service import OffboardService
 
 STREAM_BEFORE_OFFBOARD = 1.2     # s of setpoints before asking for offboard (PX4 needs > 1 s)
 
@@ -46,8 +50,8 @@ def fly_mission(svc: OffboardService, mission, *, duration: float | None = None,
         return FlightResult(False, f"mission refused: {why}", status=svc.status())
     plan = svc.plan
     say(f"{why}: {plan.length:.1f} s with {svc.controller_name}")
-    wall_budget = plan.length + 30.0          # wall s: lockstep runs faster than real time, never slower
-    outcome = svc.wait_plan_done(wall_budget, progress=lambda p: say(f"mission {p * 100:5.1f} %  "
+    budget = plan.length + 30.0               # s of the service's clock (the vehicle's in lockstep)
+    outcome = svc.wait_plan_done(budget, progress=lambda p: say(f"mission {p * 100:5.1f} %  "
                                                                        f"|E| {_err_text(svc)}"))
     rms, mission_s = svc.rms.value(), svc.rms.n * svc.period
     completed = outcome == "done"

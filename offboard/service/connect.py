@@ -1,0 +1,120 @@
+"""Getting to a vehicle: which autopilot it is, the setpoint level and adapter it is flown with, and the streams
+the loop reads (OffboardService.start calls these in order; docs/offboard-service.md, "Start").
+
+    info = identify(svc)             # HEARTBEAT heard: autopilot kind (the built-in sim by its SIM_* parameters)
+    svc.adapter = make_adapter(svc)  # the level's adapter, from the vehicle's parameters
+    request_streams(svc)             # ATTITUDE + LOCAL_POSITION_NED at the loop rate (lockstep: ODOMETRY)
+"""
+
+from __future__ import annotations
+
+from gcs.commands import CommandClient, CommandError, CommandTimeout
+from gcs.link import M as mavlink2
+from gcs.modes import autopilot_for
+from gcs.params import ParamClient, ParamError
+from offboard.service.adapters import (
+    AdapterConfigError,
+    ArduPilotAttitudeAdapter,
+    PositionAdapter,
+    PX4AttitudeAdapter,
+    TorqueAdapter,
+)
+from offboard.service.config import ConfigError, ServiceError
+
+SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
+UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                  mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
+
+
+def identify(svc):
+    """Wait for the vehicle's HEARTBEAT; set svc.sysid, .mav, .paramc, .autopilot (the built-in sim is a PX4
+    that has the SIM_* limit parameters, read into svc.params). ServiceError if nobody answers."""
+    cfg = svc.config
+    info = svc.link.wait_vehicle(cfg.sysid, timeout=cfg.vehicle_timeout)
+    if info is None:
+        raise ServiceError(f"no vehicle heard on {cfg.connect} within {cfg.vehicle_timeout:g} s (is the vehicle "
+                           "or `quadstation sim` running and sending to this address?)")
+    svc.sysid, svc.compid = info.sysid, info.compid
+    svc.link_ok = True
+    svc.assembler.system = svc.sysid
+    svc.mav = CommandClient(svc.link, svc.sysid, svc.compid)
+    svc.paramc = ParamClient(svc.link, svc.sysid, svc.compid)
+    is_sim = False
+    if info.is_px4:
+        try:
+            svc.params.update({n: svc.paramc.get(n, timeout=0.5, retries=1) for n in SIM_PARAMS})
+            is_sim = True
+        except ParamError:
+            is_sim = False
+    try:
+        svc.autopilot = autopilot_for(info.autopilot, is_sim=is_sim)
+    except ValueError as exc:
+        raise ServiceError(str(exc)) from None
+    return info
+
+
+def make_adapter(svc):
+    """The adapter of the configured level (auto: torque on the built-in sim, attitude on an autopilot); sets
+    svc.level. ConfigError for a level this vehicle cannot fly, ServiceError when its parameters cannot be read."""
+    cfg, target = svc.config, (svc.sysid, svc.compid)
+    level = cfg.level
+    kind = svc.autopilot.kind
+    if level == "auto":
+        level = "torque" if kind == "sim" else "attitude"
+    clock = svc.clock.now
+    try:
+        if level == "torque":
+            if kind != "sim":
+                raise ConfigError("the torque level needs the built-in simulated vehicle (SIM_TQ_MAX_* "
+                                  "parameters); a real autopilot flies --level attitude")
+            adapter = TorqueAdapter.from_params(svc.params, target=target, clock=clock)
+        elif level == "attitude":
+            cls = ArduPilotAttitudeAdapter if kind == "ardupilot" else PX4AttitudeAdapter
+            values = {n: svc.paramc.get(n) for n in cls.required_params()}
+            if kind == "ardupilot":
+                for n, v in ArduPilotAttitudeAdapter.param_changes(values).items():
+                    svc.paramc.set(n, v)
+                    values[n] = v
+                    svc.event(f"set {n} = {v} (ArduPilot reads SET_ATTITUDE_TARGET thrust as thrust only "
+                              "with GUID_OPTIONS bit 3)")
+            svc.params.update(values)
+            adapter = cls.from_params(svc.params, mass=svc.vehicle.mass, g=svc.vehicle.g, target=target,
+                                      clock=clock)
+        else:
+            adapter = PositionAdapter(target=target, clock=clock)
+    except AdapterConfigError as exc:
+        raise ConfigError(f"the vehicle cannot be flown at the {level} level: {exc}") from None
+    except ParamError as exc:
+        raise ServiceError(f"reading the vehicle's parameters failed: {exc}") from None
+    svc.level = level
+    return adapter
+
+
+def reports_applied(svc) -> bool:
+    """The built-in sim in real time at the torque level reports the input it held each period
+    (ACTUATOR_CONTROL_TARGET, the controls of the setpoint it applied; docs/offboard-loop.md)."""
+    return (not svc.config.lockstep and svc.autopilot is not None and svc.autopilot.kind == "sim"
+            and svc.adapter is not None and svc.adapter.level == "actuator")
+
+
+def request_streams(svc) -> None:
+    """ATTITUDE + LOCAL_POSITION_NED at the loop rate (lockstep: one ODOMETRY per period instead), and the
+    50 Hz streams the loop does not read switched off on this link, so neither side packs or parses them."""
+    hz = float(svc.config.rate)
+    used = ((mavlink2.MAVLINK_MSG_ID_ODOMETRY,) if svc.config.lockstep else
+            (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
+    if reports_applied(svc) and svc.config.measurement_sync:
+        used += (mavlink2.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET,)
+    unused = [m for m in (mavlink2.MAVLINK_MSG_ID_ODOMETRY, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
+                          mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED) if m not in used]
+    unused += UNUSED_STREAMS
+    for mid in used:
+        try:
+            svc.mav.set_message_interval(mid, hz, timeout=0.5)
+        except (CommandError, CommandTimeout) as exc:
+            svc.event(f"the vehicle did not take the stream request for message {mid}: {exc}", "warning")
+    for mid in unused:
+        try:
+            svc.mav.long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1, timeout=0.3, retries=0)
+        except (CommandError, CommandTimeout):
+            pass             # a stream the vehicle keeps sending is parsed and ignored: slower, not wrong
