@@ -20,7 +20,7 @@ from pathlib import Path
 
 from gcs.sim_perturbations import parse_perturbation
 from offboard.service.liftoff import GROUND_MODES
-from offboard.service_cli import run_trial
+from offboard.trial import run_trial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from liftoff_jitter import parse_opt  # noqa: E402
@@ -56,7 +56,7 @@ def main() -> None:
             for seed in (int(s) for s in a.seeds.split(",")):
                 cells = []
                 for h in heights:
-                    out = run_trial(stack, "circle", duration=a.duration, lockstep=True, perturbations=perts,
+                    out = run_trial(stack, "circle", duration=a.duration, mode="lockstep", perturbations=perts,
                                     seed=seed, say=lambda m: None, switch=a.switch, service_options={
                                         "controller_options": options,
                                         **({"ground_compensator": h} if isinstance(h, str)

@@ -10,10 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -22,9 +20,9 @@ import numpy as np
 from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
 from offboard.controllers.switches import SWITCH_CHOICES
 from offboard.service.liftoff import GROUND_MODES
+from offboard.trial import AXES, loop_stats
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
-AXES = ("phi", "theta", "psi", "x", "y", "z")
 
 
 class Stopped(BaseException):
@@ -84,7 +82,7 @@ def _priority(text: str) -> int | None:
         raise argparse.ArgumentTypeError(f"{exc} (or off)") from None
 
 
-def _sim_priority(loop_priority: int | None) -> list[str]:
+def sim_priority(loop_priority: int | None) -> list[str]:
     """The sim's --realtime-priority: above the loop that serves it (the vehicle stands for hardware)."""
     if loop_priority is None:
         return []
@@ -247,7 +245,7 @@ def offboard_main(argv) -> int:
             Path(args.json).write_text(json.dumps({
                 "completed": result.completed, "reason": result.reason, "controller": args.controller,
                 "mission": args.mission, "mission_s": result.mission_s,
-                "rms": dict(zip(AXES, map(float, result.rms), strict=True)), "loop": _loop_stats(svc)}, indent=1))
+                "rms": dict(zip(AXES, map(float, result.rms), strict=True)), "loop": loop_stats(svc)}, indent=1))
         rc = EXIT_OK if result.completed and not svc.armed else EXIT_FAILED
     except (ConfigError, ServiceError) as exc:
         rc = _failure("offboard", exc)
@@ -260,42 +258,48 @@ def offboard_main(argv) -> int:
     return rc
 
 
-def _loop_stats(svc) -> dict:
-    if svc.loop is None:
-        return {"lockstep_periods": svc.ticks}
-    s = svc.loop.stats()
-    out = {k: s[k] for k in ("achieved_hz", "jitter_ms", "max_jitter_ms", "missed_deadlines", "missed_fraction",
-                             "values_ms", "compute_ms")}
-    out["waits"], out["repeats"], out["input_corrections"] = svc.waits, svc.repeats, svc.input_corrections
-    return out
-
-
 # --- quadstation trial ---------------------------------------------------------------------------------------------
 def trial_main(argv) -> int:
     ap = argparse.ArgumentParser(
         prog="quadstation trial",
-        description="Fly a controller end to end over real MAVLink against the built-in simulated vehicle (a "
-                    "separate process) and print the RMS error table. --lockstep runs as fast as the link allows "
-                    "and compares with the offline reproduction of the same scenario.")
+        description="Fly a controller end to end through the offboard service against the built-in simulated "
+                    "vehicle and print the RMS error table. By default in virtual time: the vehicle and the service "
+                    "in one process on one clock, over in-memory MAVLink, as fast as the arithmetic goes "
+                    "(--timing injects the faults a real-time link has). --lockstep flies over UDP against "
+                    "`quadstation sim --lockstep` and the same flight virtually beside it; --realtime over UDP in "
+                    "real time (docs/offboard-service.md, 'Trials').")
     ap.add_argument("--mission", default="circle", metavar="NAME|FILE", help="default circle (the Ch. 3 circle)")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="mission seconds (default: its own)")
     ap.add_argument("--compare", default=None, metavar="A,B,...", help="fly several stacks on the same seed")
-    ap.add_argument("--lockstep", action="store_true", help="simulated time advances one period per setpoint")
+    clock = ap.add_mutually_exclusive_group()
+    clock.add_argument("--lockstep", action="store_true",
+                       help="over UDP against `quadstation sim --lockstep` (simulated time advances one period per "
+                            "setpoint), compared with the same flight in virtual lockstep")
+    clock.add_argument("--realtime", action="store_true", help="over UDP against `quadstation sim` in real time")
+    ap.add_argument("--timing", action="append", default=[], metavar="FIELD=V[,FIELD=V]",
+                    help="virtual trials: faults of the real-time link, offboard.virtual.Timing fields, e.g. "
+                         "measurement_late=0.1, setpoint_late=0.05, vehicle_late=0.02,loop_late=0.05, seed=3")
     ap.add_argument("--perturbation", action="append", default=[], metavar="NAME[:FIELD=V,...]",
                     help="e.g. sine:frac=0.05,hz=1 (the thesis input sine), wind:n=2, noise; repeatable")
     ap.add_argument("--seed", type=int, default=0, help="seed of the sim's noise and gusts (default 0)")
-    ap.add_argument("--no-offline", action="store_true", help="skip the offline comparison in lockstep")
+    ap.add_argument("--offline", action="store_true",
+                    help="also fly the scenario offline (sim_bridge.simulate, the thesis reproduction's loop)")
     ap.add_argument("--telemetry", action="store_true", help="publish zenoh telemetry during the trial")
     ap.add_argument("--json", default=None, metavar="PATH", help="write the results as JSON")
     _common(ap)
     args = ap.parse_args(argv)
     from gcs.sim_perturbations import PerturbationError, parse_perturbation
     from offboard.service import ConfigError, ServiceError
+    from offboard.trial import run_trial
     from sim_bridge.settings import param_limits
 
+    mode = "lockstep" if args.lockstep else "realtime" if args.realtime else "virtual"
     try:
         _preflight(args)
         perturbations = [parse_perturbation(p, limits=param_limits) for p in args.perturbation]
+        timing = _timing(args.timing) if args.timing else None
+        if timing is not None and mode != "virtual":
+            raise ConfigError("--timing injects faults in virtual trials only (drop --lockstep / --realtime)")
     except (ConfigError, PerturbationError) as exc:
         print(f"quadstation trial: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -307,142 +311,67 @@ def trial_main(argv) -> int:
     try:
         for name in stacks:
             say(f"--- {name} ---")
-            res = run_trial(name, args.mission, duration=args.duration, lockstep=args.lockstep,
-                            perturbations=perturbations, seed=args.seed, vehicle=args.vehicle, rate=args.rate,
-                            level=args.level, telemetry=args.telemetry, zenoh_connect=args.zenoh_connect,
-                            offline=args.lockstep and not args.no_offline, name=args.name,
-                            realtime_priority=None if args.lockstep else args.realtime_priority,
-                            switch=args.switch, service_options={"ground_compensator": args.ground_compensator},
-                            say=say)
+            res = run_trial(name, args.mission, mode=mode, duration=args.duration, perturbations=perturbations,
+                            seed=args.seed, vehicle=args.vehicle, rate=args.rate, level=args.level, timing=timing,
+                            telemetry=args.telemetry, zenoh_connect=args.zenoh_connect, offline=args.offline,
+                            name=args.name, realtime_priority=args.realtime_priority, switch=args.switch,
+                            service_options={"ground_compensator": args.ground_compensator}, say=say)
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)
     except (KeyboardInterrupt, Stopped):
         print("quadstation trial: stopped", file=sys.stderr)
         return 130
-    print_trial_table(results, args)
+    print_trial_table(results, args, mode)
     if args.json:
-        Path(args.json).write_text(json.dumps({"mission": args.mission, "lockstep": args.lockstep,
+        Path(args.json).write_text(json.dumps({"mission": args.mission, "mode": mode, "timing": args.timing,
                                                "perturbations": args.perturbation, "seed": args.seed,
                                                "results": results}, indent=1))
-    return EXIT_OK if all(r["completed"] for r in results) else EXIT_FAILED
+    ok = all(r["completed"] for r in results) and all(r.get("virtual", {}).get("identical", True) for r in results)
+    return EXIT_OK if ok else EXIT_FAILED
 
 
-def print_trial_table(results, args) -> None:
-    print(f"\nRMS error over the mission ({args.mission}{', lockstep' if args.lockstep else ', real time'}), "
-          "position m, attitude rad")
+def _timing(items: list[str]):
+    """--timing FIELD=V[,FIELD=V] (repeatable) -> offboard.virtual.Timing; ConfigError naming a bad field."""
+    from dataclasses import fields
+
+    from offboard.service import ConfigError
+    from offboard.virtual import Timing
+
+    known = {f.name: f for f in fields(Timing)}
+    kw: dict = {}
+    for part in (p.strip() for item in items for p in item.split(",")):
+        if not part:
+            continue
+        key, eq, value = part.partition("=")
+        key = key.strip()
+        if not eq or key not in known:
+            raise ConfigError(f"--timing {part!r}: expected FIELD=VALUE with FIELD one of {', '.join(known)}")
+        try:
+            kw[key] = int(value) if key == "seed" else float(value)
+        except ValueError:
+            raise ConfigError(f"--timing {key}: {value!r} is not a number") from None
+    try:
+        return Timing(**kw)
+    except ValueError as exc:
+        raise ConfigError(f"--timing: {exc}") from None
+
+
+def print_trial_table(results, args, mode: str) -> None:
+    print(f"\nRMS error over the mission ({args.mission}, {mode}), position m, attitude rad")
     print(f"{'controller':16s} {'x':>9s}  {'y':>9s}  {'z':>9s}   {'phi':>8s}  {'theta':>8s}  {'psi':>8s}  "
           f"{'wall s':>7s}  result")
     for r in results:
         rms = [r["rms"][a] for a in AXES]
         print(f"{r['controller']:16s} {_rms_row(rms)}  {r['wall_s']:7.2f}  "
               f"{'ok' if r['completed'] else 'FAILED: ' + r['reason']}")
+        twin = r.get("virtual")
+        if twin:
+            vrms = [twin["rms"][a] for a in AXES]
+            print(f"{'  virtual':16s} {_rms_row(vrms)}  {twin['wall_s']:7.2f}  "
+                  f"{'identical' if twin['identical'] else 'DIFFERS (a bug: the same period on the same messages)'}")
         off = r.get("offline")
         if off:
             orms = [off["rms"][a] for a in AXES]
             print(f"{'  offline':16s} {_rms_row(orms)}  {off['wall_s']:7.2f}  "
-                  f"{'agrees' if off['agrees'] else 'DIFFERS'} (|d| <= {off['tolerance_text']})")
-
-
-# agreement of a lockstep trial with the offline reproduction (docs/offboard-service.md, "Trials")
-AGREE_ABS = 1e-3         # m (position), rad (attitude)
-AGREE_REL = 0.25         # of the offline RMS
-
-
-def agreement(trial_rms, offline_rms) -> bool:
-    t, o = np.asarray(trial_rms, float), np.asarray(offline_rms, float)
-    return bool(np.all(np.abs(t - o) <= AGREE_ABS + AGREE_REL * np.abs(o)))
-
-
-def run_trial(controller: str, mission: str, *, duration=None, lockstep=False, perturbations=(), seed=0,
-              vehicle="rolling-spider", rate=200.0, level="auto", telemetry=False, zenoh_connect=None,
-              offline=False, measurement_sync=True, name="v1", realtime_priority=None, switch="auto",
-              rms_from=None, service_options=None, say=print) -> dict:
-    """One trial: a sim process, the service in this process, one mission. Returns a JSON-able dict; rms_from
-    (s of mission): also "rms_from", the RMS over the mission from then on (e.g. after a liftoff transient);
-    service_options: more ServiceConfig fields (e.g. liftoff_height)."""
-    from gcs.sim_perturbations import perturbation_params
-    from offboard.service import OffboardService, ServiceConfig, ServiceError
-    from offboard.service.flight import fly_mission
-    from sim_bridge.process import SimProcess, free_port
-
-    params = {"SIM_SEED": seed}
-    for name, p in perturbations:
-        params.update(perturbation_params(name, p))
-    port = free_port()
-    sim_args = ["--api-port", str(port), "--gcs-port", "none", "--api-local-port", "0", "--gcs-local-port", "0",
-                "--vehicle", str(vehicle), "--seed", str(seed), "--rate", f"{min(rate, 1000.0):g}", "--quiet"]
-    sim_args += [a for k, v in params.items() for a in ("--param", f"{k}={v:g}")]
-    if lockstep:
-        sim_args.append("--lockstep")
-    sim_args += _sim_priority(realtime_priority)
-    wall0 = time.perf_counter()
-    with tempfile.TemporaryDirectory(prefix="quadstation-trial-") as tmp:
-        sim = SimProcess(sim_args, Path(tmp), limit_s=3600.0, tag=controller)
-        svc = None
-        try:
-            cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller=controller, vehicle=vehicle, rate=rate,
-                                level=level, lockstep=lockstep, telemetry=telemetry, zenoh_connect=zenoh_connect,
-                                keep_log=True, measurement_sync=measurement_sync, name=name,
-                                realtime_priority=realtime_priority, switch=switch, **(service_options or {}))
-            svc = OffboardService(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
-            try:
-                svc.start()
-            except ServiceError as exc:
-                raise ServiceError(f"{exc}\n{sim.log()}") from None
-            result = fly_mission(svc, mission, duration=duration, say=lambda m: None)
-            out = {"controller": controller, "completed": result.completed, "reason": result.reason,
-                   "mission_s": result.mission_s, "mission_vehicle_time": svc.plan_vehicle_time,
-                   "rms": dict(zip(AXES, map(float, result.rms), strict=True)),
-                   "wall_s": time.perf_counter() - wall0, "loop": _loop_stats(svc)}
-        finally:
-            if svc is not None:
-                svc.close()
-            sim.stop()
-    E = svc.log.mission_errors()
-    out["max_position_error_m"] = float(np.abs(E[:, 3:6]).max()) if len(E) else math.nan
-    if rms_from is not None:                # the loop has stopped: its log is whole
-        rms = svc.log.mission_rms(float(rms_from))
-        out["rms_from"] = {"from_s": float(rms_from), "rms": dict(zip(AXES, map(float, rms), strict=True))}
-    say(f"{controller}: {'ok' if out['completed'] else 'FAILED ' + out['reason']} in {out['wall_s']:.2f} s")
-    if offline:
-        out["offline"] = offline_reference(controller, mission, duration=out["mission_s"], params=params,
-                                           vehicle=vehicle, rate=rate, trial_rms=result.rms,
-                                           t_mission=out["mission_vehicle_time"],
-                                           options=svc.controller_options(controller))
-    return out
-
-
-def offline_reference(controller, mission, *, duration, params, vehicle, rate, trial_rms, t_mission=0.0,
-                      options=None) -> dict:
-    """The same scenario flown by sim_bridge.simulate (no link, float64): RMS over the same mission seconds.
-
-    The sim's input sine runs on its own clock, sin(2 pi f t_sim); the mission started at t_sim = t_mission,
-    so the offline sine gets the phase 2 pi f t_mission to meet the vehicle in the same phase. options: the
-    builder overrides the trial's stack flew with (OffboardService.controller_options)."""
-    from dataclasses import replace
-
-    from offboard.controllers.registry import make_controller
-    from offboard.model.vehicle import load_vehicle
-    from offboard.service import load_mission
-    from sim_bridge.perturbations import InputSine, PerturbationSet
-    from sim_bridge.settings import SimSettings
-    from sim_bridge.simulate import simulate
-
-    v = load_vehicle(vehicle)
-    settings = SimSettings.from_vehicle(v)
-    for k, val in params.items():
-        settings.set(k, val)
-    ctrl = make_controller(controller, v, dt=1.0 / rate, **(options or {}))
-    ref = load_mission(mission)
-    wall0 = time.perf_counter()
-    items = list(settings.perturbations())
-    if math.isfinite(t_mission):
-        items = [replace(p, phase=2.0 * math.pi * p.freq_hz * t_mission) if isinstance(p, InputSine) else p
-                 for p in items]
-    lg = simulate(ctrl, ref, duration=max(duration - 1.0 / rate, 1.0 / rate),
-                  perturbations=PerturbationSet(items, seed=settings.seed))
-    rms = np.sqrt(np.mean(lg.E ** 2, axis=0))
-    return {"rms": dict(zip(AXES, map(float, rms), strict=True)), "wall_s": time.perf_counter() - wall0,
-            "diverged": lg.diverged, "agrees": agreement(trial_rms, rms),
-            "tolerance_text": f"{AGREE_ABS:g} + {AGREE_REL:g} x offline"}
+                  f"{'agrees' if off['agrees'] else 'differs'} (|d| <= {off['tolerance_text']})")

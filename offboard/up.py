@@ -39,8 +39,8 @@ from offboard.service_cli import (
     _preflight,
     _printer,
     _say,
-    _sim_priority,
     result_line,
+    sim_priority,
 )
 
 MAX_VEHICLES = 16
@@ -123,7 +123,7 @@ def main(argv) -> int:
     with tempfile.TemporaryDirectory(prefix="quadstation-up-") as tmp:
         sim = SimProcess(["--count", str(args.vehicles), "--api-port", str(args.api_port), "--api-local-port", "0",
                           "--gcs-local-port", "0", "--vehicle", args.vehicle, "--quiet",
-                          *_sim_priority(args.realtime_priority)], Path(tmp), limit_s=10 * 86400.0, tag="up")
+                          *sim_priority(args.realtime_priority)], Path(tmp), limit_s=10 * 86400.0, tag="up")
         try:
             where = args.zenoh_connect or endpoint
             if fleet:

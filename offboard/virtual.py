@@ -42,11 +42,10 @@ from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.service import OffboardService, ServiceConfig
 from offboard.service.clocks import VirtualLoop
 from offboard.service.flight import FlightResult, fly_mission
-from sim_bridge.mavlink.link import MemoryEndpoint
-from sim_bridge.server import LOCKSTEP_HEARTBEAT, SERVICE_PERIOD, SimConfig, VehicleRuntime, warm_up
+from sim_bridge.server import SimConfig
+from sim_bridge.virtual import VirtualVehicle
 
 SETPOINT_IDS = frozenset({139, 82, 84, 86})    # SET_ACTUATOR_CONTROL_TARGET, SET_ATTITUDE_TARGET, SET_POSITION_*
-CATCH_UP = 5e-5            # s between two vehicle steps run back to back after a late one
 
 
 @dataclass
@@ -66,6 +65,8 @@ class Timing:
     setpoint_late: float = 0.0         # probability that a period's setpoint arrives after the vehicle's next step
     link_delay: float = 0.0            # s added to every datagram, both ways
     link_jitter: float = 0.0           # s, uniform 0..this added to every datagram, both ways
+    slips: tuple = ()                  # (("vehicle" | "loop", k, s), ...): the k-th vehicle step / service period
+                                       # after the current plan started is s late, on top of the draws
 
     def __post_init__(self):
         for name in ("vehicle_late", "loop_late", "measurement_late", "measurement_loss", "measurement_repeat",
@@ -77,6 +78,11 @@ class Timing:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"Timing.{name} is a non-negative number of seconds (got {v!r})")
+        for slip in self.slips:
+            if not (len(slip) == 3 and slip[0] in ("vehicle", "loop") and int(slip[1]) == slip[1] >= 0
+                    and math.isfinite(slip[2]) and slip[2] >= 0):
+                raise ValueError(f"Timing.slips: each is ('vehicle' | 'loop', period >= 0, seconds >= 0) (got "
+                                 f"{slip!r})")
 
 
 def _msgid(frame: bytes) -> int:
@@ -96,27 +102,20 @@ class VirtualWorld:
         self.clock = VirtualClock()
         self.rng = np.random.default_rng(self.timing.seed)
         desc = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
-        warm_up(desc)
         config = SimConfig(vehicle=desc, rate=float(rate), lockstep=self.lockstep, seed=int(seed),
                            params={"SIM_SEED": int(seed), **dict(params or {})}, gcs_port=None, api_port=None)
-        self.runtime = VehicleRuntime(0, config, desc, clock=self.clock.now,
-                                      endpoints=[("api", MemoryEndpoint(self._from_vehicle, "virtual"))])
-        self.vehicle_link = self.runtime.links[0]
-        self.vehicle = self.runtime.vehicle
-        self.dt = self.vehicle.dt
+        self.sim = VirtualVehicle(self.clock, config, {"api": self._from_vehicle},
+                                  lateness=lambda k: self._late(self.timing.vehicle_late, "vehicle_late")
+                                  + self._slip("vehicle", k))
+        self.runtime = self.sim.runtime
+        self.vehicle = self.sim.vehicle
+        self.dt = self.sim.dt
         self.service_link: Link | None = None
         self.services: list[OffboardService] = []
-        self._in_step = False
-        self._last_step_t = -math.inf
         self.counts = {"vehicle_late": 0, "loop_late": 0, "measurement_late": 0, "measurement_lost": 0,
                        "measurement_repeated": 0, "setpoint_late": 0}
-        self._frozen_since = 0.0
-        self._ticks_seen = 0
-        self.clock.call_every(SERVICE_PERIOD, self._service_poll, first=0.0)
-        if not self.lockstep:
-            self.clock.call_at(0.0, lambda: self._vehicle_step(0))
 
-    # --- the vehicle's side ------------------------------------------------------------------------------------
+    # --- the timing draws ----------------------------------------------------------------------------------------
     def _late(self, p: float, what: str) -> float:
         t = self.timing
         if p <= 0.0 or self.rng.random() >= p:
@@ -124,28 +123,16 @@ class VirtualWorld:
         self.counts[what] += 1
         return min(float(self.rng.exponential(t.late_mean)), t.late_cap)
 
-    def _vehicle_step(self, k: int) -> None:
-        self._in_step = True
-        try:
-            self.runtime.tick()
-        finally:
-            self._in_step = False
-        self._last_step_t = self.clock.now()
-        due = (k + 1) * self.dt + self._late(self.timing.vehicle_late, "vehicle_late")
-        self.clock.call_at(max(due, self.clock.now() + CATCH_UP), lambda: self._vehicle_step(k + 1))
-
-    def _service_poll(self) -> None:
-        """The sim's wall-time chores: its parameter and mission servers, and in lockstep a HEARTBEAT while the
-        vehicle's time stands still (sim_bridge.server, _run_lockstep)."""
-        now = self.clock.now()
-        self.runtime.service(now)
-        if self.lockstep:
-            if self.runtime.ticks != self._ticks_seen:
-                self._ticks_seen, self._frozen_since = self.runtime.ticks, now
-            elif now - self._frozen_since >= LOCKSTEP_HEARTBEAT:
-                self.runtime.broadcast(self.runtime.telemetry.heartbeat())
-                self._frozen_since = now
-        self.runtime.flush_statustext()
+    def _slip(self, which: str, k: int) -> float:
+        """Timing.slips for the k-th vehicle step or service period, counted from the current plan's start."""
+        if not self.timing.slips or not self.services:
+            return 0.0
+        svc = self.services[0]
+        plan = svc.plan
+        if plan is None or plan.kind == "hold":
+            return 0.0
+        k0 = (round(svc.plan_vehicle_time / self.dt) if which == "vehicle" else round(plan.t_start / svc.period))
+        return sum(s for w, kk, s in self.timing.slips if w == which and k - k0 == kk)
 
     def _link_delay(self) -> float:
         t = self.timing
@@ -157,7 +144,7 @@ class VirtualWorld:
         t = self.timing
         delay = (self.dt if self.lockstep else t.telemetry_delay) + self._link_delay()
         copies = 1
-        if self._in_step and not self.lockstep:
+        if self.sim.in_step and not self.lockstep:
             if t.measurement_loss > 0 and self.rng.random() < t.measurement_loss:
                 self.counts["measurement_lost"] += 1
                 return
@@ -186,7 +173,7 @@ class VirtualWorld:
             if t.setpoint_late > 0 and _msgid(data) in SETPOINT_IDS and self.rng.random() < t.setpoint_late:
                 self.counts["setpoint_late"] += 1
                 delay += self.dt
-        self.clock.call_later(delay, lambda: self.runtime.deliver(self.vehicle_link, data))
+        self.clock.call_later(delay, lambda: self.sim.deliver("api", data))
 
     def _open_link(self, on_event) -> Link:
         if self.service_link is not None:
@@ -199,8 +186,8 @@ class VirtualWorld:
         return link
 
     def _make_loop(self, rate, step, **kw):
-        return VirtualLoop(self.clock, rate, step, lateness=lambda k: self._late(self.timing.loop_late, "loop_late"),
-                           **kw)
+        return VirtualLoop(self.clock, rate, step, lateness=lambda k: self._late(self.timing.loop_late, "loop_late")
+                           + self._slip("loop", k), **kw)
 
     def service(self, config: ServiceConfig | None = None, *, start: bool = True, **kw) -> OffboardService:
         """An OffboardService on this world's clock and link (config.lockstep follows the world), started."""
@@ -218,7 +205,7 @@ class VirtualWorld:
     def close(self) -> None:
         for svc in self.services:
             svc.close()
-        self.runtime.close()
+        self.sim.close()
 
     def __enter__(self) -> VirtualWorld:
         return self
@@ -255,3 +242,76 @@ def fly_virtual(controller: str, mission="circle", *, duration: float | None = N
     finally:
         world.close()
     return VirtualFlight(result, svc, world, dict(world.counts))
+
+
+LEFT_M = 50.0              # a flight this far from its origin has gone: reported as None
+
+
+def disturbed_circle(stack: str, *, kind: str, rate: float, corrected: bool, seed: int, duration: float = 10.0,
+                     **options) -> np.ndarray | None:
+    """The Ch. 3 circle with a fraction `rate` of the periods disturbed the way a real-time link disturbs them
+    (docs/offboard-loop.md, "Measurement sync"), with or without the service's corrections (measurement_sync):
+
+    - "late": a period's setpoint reaches the vehicle after its control step, which holds the previous one a
+      period longer; corrected, the compensator is told the input the vehicle reports it applied;
+    - "missed": a vehicle step's telemetry reaches the service after its next period; uncorrected, the law steps
+      on the old measurement as if it were new; corrected, the period sends the last setpoint again and the next
+      step is stamped with its measurement's time.
+
+    options: the stack's builder overrides (filter_hz, switch). The position RMS per axis over the mission (m), or
+    None if the flight failed safe, left LEFT_M or went non-finite."""
+    kinds = {"late": "setpoint_late", "missed": "measurement_late"}
+    if kind not in kinds:
+        raise ValueError(f"kind must be one of {', '.join(kinds)} (got {kind!r})")
+    timing = Timing(seed=seed, **{kinds[kind]: rate})
+    f = fly_virtual(stack, "circle", duration=duration, timing=timing, measurement_sync=corrected,
+                    controller_options=dict(options), land=False)
+    E = f.log.mission_errors()
+    if not f.result.completed or not len(E) or not np.all(np.isfinite(E)) or np.abs(E[:, 3:6]).max() > LEFT_M:
+        return None
+    return np.sqrt(np.mean(E[:, 3:6] ** 2, axis=0))
+
+
+def takeoff_hover(controller: str, *, altitude: float = 1.0, hover_s: float = 3.0, timing: Timing | None = None,
+                  seed: int = 0, **config) -> dict:
+    """The hover test's flight (tests/test_adapters.py::fly_hover) in virtual time: arm, take off to `altitude` m
+    (the service's quintic climb: 2 s for 1 m), hover `hover_s` s. Figures: z error RMS and max over the hover
+    after 2.5 s of the plan, the largest horizontal excursion and tilt (deg) over the whole flight, the liftoff
+    time (2 cm up), the torque chatter (mean |u2(k) - u2(k-1)| + |u3(k) - u3(k-1)| over the second after liftoff,
+    N m), the vehicle's crashes and the service's repeated periods. config: ServiceConfig fields."""
+    world = VirtualWorld(timing=timing, seed=seed, rate=config.get("rate", 200.0))
+    cfg = ServiceConfig(controller=controller, telemetry=False, keep_log=True, **config)
+    try:
+        svc = world.service(cfg)
+        svc.wait_service_time(1.2)
+        ok, why = svc.arm(timeout=10.0)
+        if not ok:
+            raise RuntimeError(f"arming failed: {why}")
+        ok, why = svc.takeoff(altitude)
+        if not ok:
+            raise RuntimeError(f"takeoff refused: {why}")
+        t0 = svc.plan.t_start
+        svc.wait_service_time(2.5 + hover_s - (svc.t - t0))
+    finally:
+        world.close()
+    a = svc.log.arrays()
+    sel = a["t"] >= t0
+    t, X, Xd, u = a["t"][sel] - t0, a["X"][sel], a["Xd"][sel], a["u"][sel]
+    z0, xy0 = X[0, 5], X[0, 3:5]
+    hov = t > 2.5
+    err = X[hov, 5] - Xd[hov, 5]
+    lifted = np.flatnonzero(X[:, 5] < z0 - 0.02)
+    t_lift = float(t[lifted[0]]) if len(lifted) else math.nan
+    win = (t >= t_lift) & (t < t_lift + 1.0) if len(lifted) else np.zeros(len(t), bool)
+    chatter = (float(np.nanmean(np.abs(np.diff(u[win, 1])) + np.abs(np.diff(u[win, 2])))) if win.sum() > 2
+               else math.nan)
+    return {"seed": seed, "z_rms": float(np.sqrt(np.mean(err ** 2))), "z_max": float(np.max(np.abs(err))),
+            "h_max": float(np.max(np.hypot(X[:, 3] - xy0[0], X[:, 4] - xy0[1]))),
+            "tilt_max": float(np.degrees(np.max(np.abs(X[:, 0:2])))), "t_lift": t_lift, "tq_chatter": chatter,
+            "vehicle_crashes": world.vehicle.crashes, "repeats": svc.repeats, "failsafe": svc.failsafe,
+            "counts": dict(world.counts)}
+
+
+def hover_fails(r: dict) -> bool:
+    """The hover test's bounds (tests/test_adapters.py): z RMS < 2 cm, z max < 5 cm, horizontal < 10 cm."""
+    return not (r["z_rms"] < 0.02 and r["z_max"] < 0.05 and r["h_max"] < 0.10)

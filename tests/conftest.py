@@ -1,4 +1,5 @@
-"""Shared fixtures: make_sim (an in-process `quadstation sim` with two loopback MAVLink peers), the compiled
+"""Shared fixtures: make_sim (an in-process `quadstation sim` with two loopback MAVLink peers) and make_virtual_sim
+(the same vehicle and peers in virtual time, tests/sim_peer.py), the compiled
 kernels loaded once before any test, and the `realtime` marker.
 
 `realtime` marks a test that flies against the wall clock (a fixed-rate loop, a simulated vehicle in real time,
@@ -12,7 +13,7 @@ import time
 
 import numpy as np
 import pytest
-from sim_peer import make_sim  # noqa: F401
+from sim_peer import make_sim, make_virtual_sim  # noqa: F401
 
 from gcs.realtime import cpu_times, steal_percent
 

@@ -1,16 +1,14 @@
 """The switching function the service flies (offboard/controllers/switches.py): tanh(S / 0.05) on the Ch. 3 and 4
 stacks, the printed law on the others, and the printed Sign still selectable.
 
-The reason, shown offline and deterministic (benchmarks/liftoff_jitter.py: the torque-level takeoff of
-tests/test_adapters.py::fly_hover with both loops' wall-clock timing as seeded events): with the printed Sign the
-stack chatters at full torque every period, and a late period holds that torque longer. With 5 % of the loop's
-periods late (mean 8 ms, up to 35 ms) and 2 % of the vehicle's, the ERLSM flies metres sideways; tanh keeps it
-within millimetres on the same seeds."""
+The reason, shown in virtual time and deterministic (offboard.virtual.takeoff_hover: the torque-level takeoff of
+tests/test_adapters.py::fly_hover through the whole service, with both loops' wall-clock timing as seeded
+events): with the printed Sign the stack chatters at full torque every period, and a late period holds that
+torque longer. With 5 % of the loop's periods late (mean 8 ms, up to 35 ms) and 2 % of the vehicle's, the ERLSM
+flies decimetres to metres sideways (14-228 cm, 8 of 8 flights); tanh keeps it within a millimetre on the same
+seeds."""
 
 from __future__ import annotations
-
-import pathlib
-import sys
 
 import pytest
 
@@ -18,11 +16,9 @@ from offboard.controllers.registry import available, make_controller
 from offboard.controllers.switches import FLOWN_SMOOTH, FLOWN_SWITCH, SWITCH_CHOICES, SWITCHES, flown_switch
 from offboard.service import ConfigError, OffboardService, ServiceConfig
 from offboard.service_cli import offboard_main
+from offboard.virtual import Timing, hover_fails, takeoff_hover
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-import liftoff_jitter as takeoff  # noqa: E402
-
-SLIPS = {"p_sim": 0.02, "p_loop": 0.05, "mean": 8.0, "cap": 35.0}
+SLIPS = {"vehicle_late": 0.02, "loop_late": 0.05, "late_mean": 0.008, "late_cap": 0.035}
 SEEDS = range(4)
 
 
@@ -64,10 +60,11 @@ def test_bad_switch_on_the_command_line_exits_2(capsys):
 
 @pytest.mark.parametrize("stack", ["erlsm", "hpc-erlsm"])
 def test_late_periods_fly_the_printed_sign_sideways_and_tanh_not(stack):
-    sign = [takeoff.fly(s, controller=stack, options={"switch": "sign"}, **SLIPS) for s in SEEDS]
-    tanh = [takeoff.fly(s, controller=stack, **SLIPS) for s in SEEDS]          # the flown default
-    assert sum(takeoff.fails(r) for r in sign) >= 2, [round(r["h_max"], 3) for r in sign]
-    assert not any(takeoff.fails(r) for r in tanh), tanh
+    sign = [takeoff_hover(stack, timing=Timing(seed=s, **SLIPS), controller_options={"switch": "sign"})
+            for s in SEEDS]
+    tanh = [takeoff_hover(stack, timing=Timing(seed=s, **SLIPS)) for s in SEEDS]          # the flown default
+    assert sum(hover_fails(r) for r in sign) >= 2, [round(r["h_max"], 3) for r in sign]
+    assert not any(hover_fails(r) for r in tanh), tanh
     assert max(r["h_max"] for r in tanh) < 0.01, [r["h_max"] for r in tanh]
     # and the chatter: the printed Sign moves the torque by milli-newton-metres each period, tanh does not
     assert min(r["tq_chatter"] for r in sign) > 10 * max(r["tq_chatter"] for r in tanh)

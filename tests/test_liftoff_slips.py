@@ -1,29 +1,26 @@
-"""The hover test's torque-level takeoff offline, with one timing slip (benchmarks/liftoff_jitter.py: the
-simulated vehicle with its ground, its telemetry, StateAssembler and TorqueAdapter, both loops' wall-clock
-timing as events). In real time a telemetry sample now and then arrives after the loop's step (the loop reads
-the previous state again) or a setpoint after the vehicle's step (the vehicle holds the previous one): that
-period's Gamma(t - tau) (3.11) is then off by the whole control effort, and the HPC's extrapolation
-2 Gamma(t - tau) - Gamma(t - 2 tau) doubles it into the next torque. In the first 0.3 s of the climb one such
-period flies the unfiltered HPC 12 cm to 1.2 m sideways (or keeps it on the ground); the flown form's 10 Hz
-filter on Gamma(t - tau) (hpc.SOUND_FILTER_HZ) keeps it within millimetres (docs/compensator-stability.md,
-"Timing slips"). These flights keep the printed Sign (switch="sign"), the law the filter was found with; the
-service's flown tanh (tests/test_flown_switch.py) takes these slips too."""
+"""The hover test's torque-level takeoff in virtual time, with one timing slip (offboard.virtual.takeoff_hover: the
+whole service and the simulated vehicle with its ground, both loops' wall-clock timing as events). In real time a
+telemetry sample now and then arrives after the loop's step (the loop reads the previous state again) or a
+setpoint after the vehicle's step (the vehicle holds the previous one): that period's Gamma(t - tau) (3.11) is
+then off by the whole control effort, and the HPC's extrapolation 2 Gamma(t - tau) - Gamma(t - 2 tau) doubles it
+into the next torque. In the first 0.4 s of the climb one such period flies the unfiltered HPC 12-57 cm sideways;
+the flown form's 10 Hz filter on Gamma(t - tau) (hpc.SOUND_FILTER_HZ) keeps it within 2 mm (docs/compensator-
+stability.md, "Timing slips"). These flights keep the printed Sign (switch="sign"), the law the filter was found
+with, and fly without the service's measurement sync and with the compensator running from the ground
+(ground_compensator="run"), as the hover harness (tests/test_adapters.py) and the filter's first study did: the
+sync corrects these slips itself (tests/test_measurement_sync.py), so with it neither form shows them."""
 
 from __future__ import annotations
-
-import pathlib
-import sys
 
 import pytest
 
 from offboard.compensators.hpc import SOUND_FILTER_HZ, HierarchicalCompensator
 from offboard.model.vehicle import rolling_spider
-
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "benchmarks"))
-import liftoff_jitter as takeoff  # noqa: E402
+from offboard.virtual import Timing, hover_fails, takeoff_hover
 
 SIGN = {"switch": "sign"}
 HOVER_S = 0.5       # the hover window after the 2.5 s climb (the test's bounds: z RMS 2 cm, max 5 cm, 10 cm off)
+HARNESS = {"measurement_sync": False, "ground_compensator": "run"}
 
 
 def test_the_flown_form_filters_and_the_printed_form_does_not():
@@ -37,20 +34,23 @@ def test_the_flown_form_filters_and_the_printed_form_does_not():
         HierarchicalCompensator(p, filter_hz="auto")
 
 
-# (kind, flight period, ms late): measured sideways with the unfiltered HPC 33 cm, 93 cm, 1.24 m, 28 cm
-SLIPS = [("sim", 24, 1.5), ("sim", 26, 1.5), ("sim", 32, 3.0), ("loop", 26, 4.5)]
+# (which, period after the takeoff started, s late): measured sideways with the unfiltered HPC 19.6 cm, 18.4 cm,
+# 26.0 cm, 57.3 cm; with the flown filter 0.11-0.16 cm (a sweep of every other period of the first 0.4 s,
+# 2026-12-21: 23 of 120 slips flew the unfiltered form more than 5 cm off, none the flown one more than 0.2 cm)
+SLIPS = [("vehicle", 22, 0.0015), ("vehicle", 32, 0.003), ("vehicle", 38, 0.003), ("loop", 20, 0.0045)]
 
 
 @pytest.mark.parametrize("slip", SLIPS)
 def test_one_slip_at_liftoff(slip):
-    flown = takeoff.fly(0, p_sim=0, p_loop=0, hover_s=HOVER_S, inject=[slip], options=SIGN)
-    assert not takeoff.fails(flown) and flown["h_max"] < 0.01, flown
-    unfiltered = takeoff.fly(0, p_sim=0, p_loop=0, hover_s=HOVER_S, inject=[slip],
-                             options={"filter_hz": None, **SIGN})
+    timing = Timing(slips=(slip,))
+    flown = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, timing=timing, controller_options=SIGN, **HARNESS)
+    assert not hover_fails(flown) and flown["h_max"] < 0.01, flown
+    unfiltered = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, timing=timing,
+                               controller_options={"filter_hz": None, **SIGN}, **HARNESS)
     assert unfiltered["h_max"] > 0.10, unfiltered
 
 
 def test_no_slip_takes_off_the_same_with_and_without_the_filter():
     for options in (SIGN, {"filter_hz": None, **SIGN}):
-        r = takeoff.fly(0, p_sim=0, p_loop=0, hover_s=HOVER_S, options=options)
-        assert not takeoff.fails(r) and r["h_max"] < 0.005 and r["z_max"] < 0.005, (options, r)
+        r = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, controller_options=options, **HARNESS)
+        assert not hover_fails(r) and r["h_max"] < 0.005 and r["z_max"] < 0.005, (options, r)

@@ -1,12 +1,11 @@
-"""offboard.service.loop.FixedRateLoop with real timing on this machine: rate, missed deadlines, no drift, stats, stop.
+"""offboard.service.loop.FixedRateLoop: rate, missed deadlines, no drift, stats, stop.
 
-Bounds: at 200 Hz for 3 s the achieved rate is asserted within 5 % of 200 Hz and the missed fraction (skipped
-deadlines / deadlines due) at most 5 % (30 of 600 periods). On the shared 2-core machine a step misses its next
-deadline when the thread is not scheduled for a whole 5 ms period; this VM stalls now and then for about 0.1 s
-(20-28 periods at once), so the bounds leave room for one such stall while still failing a loop that drifts,
-sleeps a period too long or busy-loops itself out of the CPU. The counting itself (every deadline run or skipped
-exactly once, stalls at the end included) is tested on a simulated clock. The measured numbers are printed
-(pytest -s).
+The grid, the counting (every deadline run or skipped exactly once, stalls at the end included), the rate and the
+stop are tested on a simulated clock (_SimClock: it moves only when the loop sleeps or a step says so), where the
+host cannot stall them; a few tests take the wall clock for what only it has (a real sleep inside a step, a
+thread joined, a stop_event from a timer), with bounds that a host stall cannot break. The real-time flights
+(tests/test_adapters.py, the hover at each level) run the loop against the wall, and its figures on this machine
+are a benchmark's (benchmarks/bench_offboard_loop.py).
 """
 
 from __future__ import annotations
@@ -20,38 +19,34 @@ import pytest
 from offboard.service.loop import FixedRateLoop, LoopTick
 
 
-@pytest.mark.realtime
 def test_200hz_for_3s_keeps_rate_and_deadlines():
+    clock = _SimClock()
     seen: list[LoopTick] = []
 
     def step(tick: LoopTick):
-        sum(range(200))                       # a little work
+        clock.now += 2e-4                     # a little work
         tick.mark("controller")
         tick.mark("adapter")
         seen.append(tick)
 
-    loop = FixedRateLoop(200.0, step)
-    t_start = time.monotonic()
+    loop = FixedRateLoop(200.0, step, clock=clock, sleep=clock.sleep)
+    t_start = clock.now
     s = loop.run(duration=3.0)
-    wall = time.monotonic() - t_start
-    print(f"\n200 Hz x 3 s: achieved {s['achieved_hz']:.2f} Hz, jitter p50 {s['jitter_ms']['p50']:.3f} "
-          f"p99 {s['jitter_ms']['p99']:.3f} max {s['jitter_ms']['max']:.3f} ms, missed {s['missed_deadlines']} "
-          f"(skipped {s['skipped_periods']}), compute p99 {s['compute_ms']['total']['p99']:.3f} ms")
-    # what the loop controls: its grid never drifts (every period is run or counted as skipped) and a step starts
-    # on time. What it cannot: the host. This VM stalls now and then for 0.1 s (95 ms and 129 ms seen in full-suite
-    # runs, 19-28 periods skipped at once), and a busy host steals a quarter of the CPU for minutes (CI runs with
-    # 20-30 % stolen), so the rate is only bounded against a broken loop (half the periods at least); the loop
-    # benchmark measures it (benchmarks/README.md)
-    assert 100.0 <= s["achieved_hz"] <= 200.5
-    assert s["missed_fraction"] < 0.5
-    assert s["ticks"] + s["skipped_periods"] == 600
-    assert 2.99 <= wall <= 3.1
-    # absolute deadlines: deadline_k = t0 + k T exactly, and no step starts before its deadline
+    elapsed = clock.now - t_start
+    print(f"\n200 Hz x 3 s (simulated clock): achieved {s['achieved_hz']:.3f} Hz, jitter p99 "
+          f"{s['jitter_ms']['p99']:.4f} ms, missed {s['missed_deadlines']}")
+    assert s["achieved_hz"] == pytest.approx(200.0, rel=1e-6)
+    assert s["missed_deadlines"] == s["skipped_periods"] == 0 and s["missed_fraction"] == 0.0
+    assert s["ticks"] == 600
+    assert 2.99 <= elapsed <= 3.0 + 1e-3
+    # absolute deadlines: deadline_k = t0 + k T exactly, and no step starts before its deadline nor later than
+    # the final spin allows
     for t in seen:
         assert t.deadline == loop.t0 + t.k * loop.period
-        assert t.start >= t.deadline
+        assert t.deadline <= t.start < t.deadline + 1e-5
     assert seen[-1].k == 599
-    assert s["jitter_ms"]["p50"] < 1.0
+    assert s["jitter_ms"]["p50"] < 0.01
+    assert s["compute_ms"]["controller"]["p50"] == pytest.approx(0.2, abs=1e-3)
 
 
 def test_slow_step_counts_missed_deadlines_and_never_drifts():
@@ -104,39 +99,42 @@ def test_stats_shape_and_stage_times():
     assert empty["ticks"] == 0 and math.isnan(empty["achieved_hz"]) and empty["missed_fraction"] == 0.0
 
 
-@pytest.mark.realtime
 def test_start_stop_thread_stop_event_and_errors():
+    clock = _SimClock()
     count = [0]
 
     def step(tick):
         count[0] += 1
+        time.sleep(0)                                          # let the main thread run
 
-    t_start = time.monotonic()
-    loop = FixedRateLoop(200.0, step).start()
-    time.sleep(0.3)
-    t = time.monotonic()
+    t_start = clock.now
+    loop = FixedRateLoop(200.0, step, clock=clock, sleep=clock.sleep).start()
+    _wait(lambda: count[0] >= 50, 10.0)
     loop.stop()
-    t_stopped = time.monotonic()
-    assert t_stopped - t < 0.1 and not loop.running
+    t_stopped = clock.now
+    assert not loop.running
     n, s = count[0], loop.stats()
-    # 200 Hz for as long as it ran: every period ran or was counted skipped (a stalled host skips some)
-    assert s["ticks"] == n and n >= 30
-    assert 200.0 * (t - t_start) - 5 <= n + s["skipped_periods"] <= 200.0 * (t_stopped - t_start) + 1
+    # every deadline of the run was stepped (the simulated clock never stalls) and nothing after stop()
+    assert s["ticks"] == n >= 50 and s["skipped_periods"] == 0
+    assert n <= 200.0 * (t_stopped - t_start) + 1
     time.sleep(0.05)
     assert count[0] == n                                       # really stopped
-    # a slow rate still stops promptly (long sleeps are chunked)
+    # a slow rate still stops promptly on the wall clock: its 2 s sleeps are cut into SLEEP_CHUNK pieces
     slow = FixedRateLoop(0.5, step).start()
     time.sleep(0.05)
     t = time.monotonic()
     slow.stop()
-    assert time.monotonic() - t < 0.2
-    # stop_event in the calling thread
+    assert time.monotonic() - t < 1.0
+    # stop_event in the calling thread, set by the 21st step: the loop ends before the next one
     ev = threading.Event()
-    threading.Timer(0.2, ev.set).start()
-    t = time.monotonic()
-    s = FixedRateLoop(100.0, step).run(stop_event=ev)
-    elapsed = time.monotonic() - t
-    assert 0.15 < elapsed < 0.6 and abs(s["ticks"] + s["skipped_periods"] - 100.0 * elapsed) <= 3
+    clock = _SimClock()
+
+    def until_21(tick):
+        if tick.k == 20:
+            ev.set()
+
+    s = FixedRateLoop(100.0, until_21, clock=clock, sleep=clock.sleep).run(stop_event=ev)
+    assert s["ticks"] == 21 and s["skipped_periods"] == 0
     assert FixedRateLoop(100.0, step).run(max_ticks=7)["ticks"] == 7
 
     # a step that raises: run() propagates, a thread keeps it in .error
@@ -176,6 +174,13 @@ def test_rate_limits_and_arguments():
         FixedRateLoop(100, lambda t: None, spin=0.02)
     with pytest.raises(ValueError):
         FixedRateLoop(100, lambda t: None).run(duration=-1)
+
+
+def _wait(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not pred():
+        time.sleep(0.001)
+    return pred()
 
 
 class _SimClock:

@@ -1,5 +1,7 @@
 """The simulated vehicle's mission protocol server, driven over real UDP on 127.0.0.1 by pymavlink clients (and
-MAVSDK's Mission plugin), plus the local/global conversion the vehicle shares with it."""
+MAVSDK's Mission plugin), plus the local/global conversion the vehicle shares with it. Its retry timeouts are
+tested on a simulated clock (_Clocked: the server's handle() and poll() given the clock's time), where a host's
+stall cannot move them."""
 
 from __future__ import annotations
 
@@ -123,19 +125,77 @@ def uploaded(rig, specs=None):
 
 
 # --- upload ---------------------------------------------------------------------------------------------------
-@pytest.mark.realtime
-def test_upload_with_a_dropped_request_is_retried(rig):
+class _Clocked:
+    """The mission server on a simulated clock: what a client sends is handled at the clock's time, what the
+    server sends is collected with it; run() moves the clock in POLL steps, polling the server as the vehicle does."""
+
+    POLL = 0.01
+
+    def __init__(self, **kw):
+        self.now = 0.0
+        self.out: list = []
+        self._enc = mavlink2.MAVLink(None, 255, 190)
+        self._srv_enc = mavlink2.MAVLink(None, 1, 1)
+        self._dec = mavlink2.MAVLink(None)
+        self.server = MissionServer(lambda m: self.out.append((self.now, self._wire(m, self._srv_enc))), 1, 1, **kw)
+
+    def _wire(self, msg, enc):
+        return self._dec.parse_buffer(msg.pack(enc))[0]
+
+    def send(self, msg) -> None:
+        self.server.handle(self._wire(msg, self._enc), self.now)
+
+    def take(self) -> list:
+        out, self.out = self.out, []
+        return out
+
+    def run(self, until) -> bool:
+        """Advance until until(messages) is true for the messages sent meanwhile (then True), at most 10 s."""
+        end = self.now + 10.0
+        while self.now < end:
+            if until(self.take()):
+                return True
+            self.now = round(self.now + self.POLL, 9)
+            self.server.poll(self.now)
+        return False
+
+
+def _item_msg(seq, spec):
+    frame, cmd, p1, p2, p3, p4, x, y, z = spec
+    return mavlink2.MAVLink_mission_item_int_message(1, 1, seq, frame, cmd, int(seq == 0), 1, p1, p2, p3, p4, x, y,
+                                                     z, 0)
+
+
+def test_upload_with_a_dropped_request_is_retried():
+    changes: list = []
+    rig = _Clocked(timeout=0.3, retries=5, max_items=50, on_change=changes.append)
     specs = square_mission()
-    ack, requests = upload(rig.conn, specs, ignore_first=frozenset({0, 3}))
-    assert ack is not None and ack.type == ACK.MAV_MISSION_ACCEPTED and ack.mission_type == 0
+    requests, ignored, acks = [], set(), []
+    rig.send(mavlink2.MAVLink_mission_count_message(1, 1, len(specs), 0))
+
+    def client(msgs):
+        for t, m in msgs:
+            if m.get_type() == "MISSION_ACK":
+                acks.append(m)
+            elif m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
+                requests.append((m.get_type(), m.seq, t))
+                if m.seq in (0, 3) and m.seq not in ignored:
+                    ignored.add(m.seq)
+                    continue
+                rig.send(_item_msg(m.seq, specs[m.seq]))
+        return bool(acks)
+
+    assert rig.run(client)
+    ack = acks[0]
+    assert ack.type == ACK.MAV_MISSION_ACCEPTED and ack.mission_type == 0
     assert ack.target_system == 255 and ack.target_component == 190
     seqs = [s for _, s, _ in requests]
     assert seqs == [0, 0, 1, 2, 3, 3, 4, 5] and all(t == "MISSION_REQUEST_INT" for t, _, _ in requests)
     gap = [t for _, s, t in requests if s == 3]
-    assert 0.25 <= gap[1] - gap[0] <= 1.0        # repeated after the server's timeout (0.3 s here)
+    assert gap[1] - gap[0] == pytest.approx(0.3, abs=rig.POLL)   # repeated after the server's timeout (0.3 s)
     items = rig.server.items
     assert [it.command for it in items] == [NAV_TAKEOFF] + [NAV_WAYPOINT] * 4 + [NAV_LAND]
-    assert [it.seq for it in items] == list(range(6)) and rig.changes == [items]
+    assert [it.seq for it in items] == list(range(6)) and changes == [items]
     for it, spec in zip(items, specs, strict=True):
         assert (it.frame, it.command, it.x, it.y, it.z) == (spec[0], spec[1], spec[6], spec[7], pytest.approx(spec[8]))
     assert math.isnan(items[1].param4) and items[1].param2 == 0.5 and rig.server.stats["retries"] >= 2
@@ -158,16 +218,16 @@ def test_final_item_repeated_after_the_ack_is_acked_again(rig):
     assert ack is not None and ack.type == ACK.MAV_MISSION_ACCEPTED and len(rig.changes) == 1
 
 
-@pytest.mark.realtime
-def test_request_retries_run_out(rig):
-    rig.server.retries = 2
-    rig.conn.mav.mission_count_send(1, 1, 3, 0)
-    t0 = time.monotonic()
-    ack = recv(rig.conn, "MISSION_ACK", 3.0)
-    elapsed = time.monotonic() - t0
-    assert ack is not None and ack.type == ACK.MAV_MISSION_OPERATION_CANCELLED
-    assert 0.8 <= elapsed <= 2.0                 # 1 request + 2 retries, 0.3 s each
-    assert recv(rig.conn, "STATUSTEXT", 1.0, lambda m: "timed out" in m.text) is not None
+def test_request_retries_run_out():
+    rig = _Clocked(timeout=0.3, retries=2, max_items=50)
+    rig.send(mavlink2.MAVLink_mission_count_message(1, 1, 3, 0))
+    seen: list = []
+    assert rig.run(lambda msgs: seen.extend(msgs) or any(m.get_type() == "MISSION_ACK" for _, m in msgs))
+    t_ack, ack = next((t, m) for t, m in seen if m.get_type() == "MISSION_ACK")
+    assert ack.type == ACK.MAV_MISSION_OPERATION_CANCELLED
+    assert [m.seq for _, m in seen if m.get_type() == "MISSION_REQUEST_INT"] == [0, 0, 0]   # 1 request + 2 retries
+    assert t_ack == pytest.approx(0.9, abs=_Clocked.POLL)                                   # 0.3 s each
+    assert any(m.get_type() == "STATUSTEXT" and "timed out" in m.text for _, m in seen)
     assert rig.server.items == [] and not rig.server.busy
 
 

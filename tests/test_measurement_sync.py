@@ -4,9 +4,9 @@ Over a real-time link two things go wrong that never happen offline: a setpoint 
 control step (the vehicle holds the previous one a period longer), and a period starts before the newest
 measurement arrived. HPC, TLUC and TDE pair the measured acceleration of each period with its input ((3.11),
 (3.13)); paired with the wrong input, or with a zero-length interval, the error is fed back as a perturbation.
-These offline flights (sim_bridge.disturbed_flight) impose both at a known rate against the truth plant and
-fly hpc-erlsm with and without the corrections the service makes; tests/test_offboard_service.py flies the same
-over MAVLink."""
+These virtual flights (offboard.virtual.disturbed_circle: the service and the simulated vehicle on one clock,
+over in-memory MAVLink) impose both at a known rate and fly hpc-erlsm with and without the corrections the
+service makes (measurement_sync); tests/test_offboard_service.py drops measurements on the service's link."""
 
 from __future__ import annotations
 
@@ -16,24 +16,25 @@ import pytest
 from offboard.compensators.base import StepRecord
 from offboard.compensators.tde import DelayedPerturbation
 from offboard.controllers.registry import make_controller
-from offboard.controllers.switches import flown_options
 from offboard.model.dynamics import virtual_inputs
 from offboard.model.vehicle import load_vehicle
 from offboard.references.registry import make_reference
 from offboard.types import State
-from sim_bridge.disturbed_flight import fly_disturbed
+from offboard.virtual import disturbed_circle
 
 RATE = 0.1          # a tenth of the periods disturbed: a loaded machine was measured at 1-2 %
 
 
 def _fly(kind: str, corrected: bool, seed: int, stack: str = "hpc-erlsm", duration: float = 10.0, **options):
-    """sim_bridge.disturbed_flight.fly_disturbed at RATE."""
-    return fly_disturbed(kind, corrected, seed, stack, duration, rate=RATE, **options)
+    """offboard.virtual.disturbed_circle at RATE."""
+    return disturbed_circle(stack, kind=kind, rate=RATE, corrected=corrected, seed=seed, duration=duration,
+                            **options)
 
 
-# The corrections against the HPC's unfiltered arithmetic (filter_hz=None, the printed form's): there each
-# disturbed period's Gamma(t - tau) is off by the whole control effort and the extrapolation doubles it.
-UNFILTERED = {"filter_hz": None}
+# The corrections against the thesis's arithmetic (the printed Sign and the HPC unfiltered, filter_hz=None): there
+# each disturbed period's Gamma(t - tau) is off by the whole control effort and the extrapolation doubles it.
+SIGN = {"switch": "sign"}
+UNFILTERED = {"filter_hz": None, **SIGN}
 
 
 @pytest.mark.parametrize("seed", [1, 2])
@@ -60,7 +61,7 @@ def test_the_flown_filter_keeps_hpc_on_the_circle_even_uncorrected(kind, seed):
     (measured 0.5-3.7 mm); with the corrections 2-47 mm (with Sign the corrections do not help the filtered form;
     with the flown tanh they cost nothing, the next test)."""
     for corrected in (False, True):
-        rms = _fly(kind, corrected, seed)
+        rms = _fly(kind, corrected, seed, **SIGN)
         assert rms is not None and np.all(rms < 0.1), (corrected, rms)
         if not corrected:
             assert np.all(rms < 0.01), rms
@@ -72,7 +73,7 @@ def test_the_corrections_cost_the_flown_form_nothing(kind):
     of the periods disturbed it holds the circle as it does undisturbed (0.4 mm), corrected or not (measured
     0.3-0.6 mm over seeds 1-4, benchmarks/sync_ab.py), so the service's corrections can stay on for every stack."""
     for corrected in (False, True):
-        rms = _fly(kind, corrected, 3, **flown_options("hpc-erlsm"))
+        rms = _fly(kind, corrected, 3)                 # the service's own options: flown_options("hpc-erlsm")
         assert rms is not None and np.all(rms < 0.001), (corrected, rms)
 
 

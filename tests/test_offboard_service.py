@@ -1,7 +1,10 @@
-"""The offboard service end to end over real MAVLink on loopback against `quadstation sim` (a separate process):
-clear errors for bad input, the real-time torque-level flight with an in-flight controller switch, a perturbation
-set over zenoh and telemetry received over zenoh, the attitude-level flight, link loss, and the vehicle's own
-failsafe when the service dies. The per-stack lockstep flights are in tests/test_offboard_trials.py."""
+"""The offboard service end to end: clear errors for bad input; in virtual time (offboard/virtual.py: the service
+and the simulated vehicle on one clock, over the MAVLink bytes a UDP link carries) the torque-level flight with
+an in-flight controller switch, a perturbation set over zenoh and telemetry received over zenoh, the attitude-
+level flight, pause / resume / return, lost measurements and the vehicle's own failsafe when the service stops;
+in real time over UDP against `quadstation sim` (a separate process) the smoke tests that are about processes
+and the wall: the vehicle's link killed, SIGTERM and `quadstation up` stopped by Ctrl-C. The per-stack flights
+are in tests/test_offboard_trials.py."""
 
 from __future__ import annotations
 
@@ -13,14 +16,13 @@ import time
 
 import numpy as np
 import pytest
-from sim_peer import Client, wait_text
 
-from gcs.realtime import LOOP_PRIORITY, SIM_PRIORITY
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
 from offboard.service import ConfigError, OffboardService, PeriodLog, ServiceConfig
-from offboard.service.flight import MissionThread, fly_mission
+from offboard.service.flight import fly_mission
 from offboard.service_cli import offboard_main, trial_main
+from offboard.virtual import VirtualWorld, fly_virtual
 from sim_bridge.process import free_port, quadstation_command, start_offboard_sim, terminate
 
 
@@ -69,22 +71,19 @@ def test_no_vehicle_is_a_clear_failure_exit_1(capsys):
     assert "no vehicle heard on" in capsys.readouterr().err
 
 
-# --- real time, torque level, with a controller switch, a perturbation and zenoh telemetry ------------------------
+# --- torque level, with a controller switch, a perturbation and zenoh telemetry, in virtual time ------------------
 SWITCH_WINDOW = 0.5      # s after a controller switch in which its bump is looked for (the blend is 0.25 s)
 
 
-@pytest.mark.realtime
-def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
-    # scheduled as `quadstation up` and `trial` schedule them by default (SCHED_FIFO, docs/offboard-loop.md):
-    # at normal priority on a VM whose idle vCPU wakes up to 1 ms late, this flight went 0.38 m off in x
-    sim, port = start_offboard_sim(tmp_path, "--realtime-priority", str(SIM_PRIORITY))
+def test_torque_level_circle_switch_perturb_and_telemetry():
+    """The circle at the torque level through the whole service in virtual time (offboard/virtual.py: the same
+    period, link and vehicle as over UDP, on one clock), with its zenoh side real: telemetry received by a
+    subscriber, the controller switched and the thesis sine set over zenoh commands mid-flight."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", name="rt1", keep_log=True,
-                        zenoh_listen=endpoint, realtime_priority=LOOP_PRIORITY)
-    svc = OffboardService(cfg)
+    world = VirtualWorld()
     session = None
     try:
-        svc.start()
+        svc = world.service(ServiceConfig(controller="hpc-erlsm", name="rt1", keep_log=True, zenoh_listen=endpoint))
         session = open_session("peer", connect=endpoint)
         got: dict[str, int] = {}
         errors_rms: list = []
@@ -97,7 +96,10 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
 
         sub = TelemetrySubscriber(session, "quad/rt1/*", on_sample)
         client = CommandClient(session, "rt1", timeout=5.0)
-        flight = MissionThread(svc, "circle", duration=14.0)
+        assert svc.wait_service_time(1.2)
+        assert svc.arm(timeout=10.0)[0]
+        ok, why = svc.start_mission("circle", duration=14.0)
+        assert ok, why
         # at t ~ 8 s of the mission (circling): switch the controller over zenoh, then the thesis sine on
         assert svc.wait_mission_progress(0.55, timeout=30.0)
         t_switch = svc.t
@@ -113,25 +115,21 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
         reply = client.call("perturbation", {"name": "sine", "params": {"frac": 0.02, "hz": 1.0}})
         assert reply.ok, reply.message
         assert svc.paramc.get("SIM_SINE_FRAC", refresh=True) == pytest.approx(0.02)
-        flight.join(60)
-        assert not flight.is_alive() and flight.error is None, flight.error
-        r = flight.result
-        assert r.completed, r.reason
-        assert not svc.armed
-        stats = svc.loop.stats()
+        assert svc.wait_plan_done(30.0) == "done"
+        rms = svc.rms.value()
+        assert svc.land()[0] and svc.wait_disarmed(30.0)
+        time.sleep(0.5)                          # the last samples on their way through zenoh
         sub.close()
+        dropped = svc.publisher.dropped
     finally:
         if session is not None:
             session.close()
-        svc.close()
-        sim.stop()
-    # the circle flown over MAVLink in real time, measured sub-cm; bounds are loose against float32, jitter and
-    # the switch (docs/offboard-service.md)
-    assert np.all(r.rms[3:6] < 0.02), r.rms
-    # the missed deadlines are the host's doing and only reported (tests/test_adapters.py::test_hover_at_1m...):
-    # a loop that ran fewer than half its periods is broken
-    assert stats["missed_fraction"] < 0.5
-    # telemetry over zenoh: every topic at ~200 Hz while flying, and the errors' running RMS reached the subscriber
+        world.close()
+    # the circle flown through the service, measured sub-mm; bounds are loose against float32 and the switch
+    assert np.all(rms[3:6] < 0.02), rms
+    # telemetry over zenoh: every period's topics while flying (a virtual flight waits for the publisher rather
+    # than drop), and the errors' running RMS reached the subscriber
+    assert dropped == 0
     assert got.get("state", 0) > 200 * 10 and got.get("errors", 0) > 200 * 10, got
     for topic in ("reference", "control", "compensator", "loop", "status", "events"):
         assert got.get(topic, 0) > 0, topic
@@ -143,44 +141,30 @@ def test_real_time_torque_level_circle_switch_perturb_and_telemetry(tmp_path):
     t = lg["t"][1:]
     before = du[(t > t_switch - 2.0) & (t < t_switch)]
     after = du[(t >= t_switch) & (t < min(t_switch + SWITCH_WINDOW, t_sine))]
-    print(f"\nreal-time circle: RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} z {r.rms[5]:.4f} m; loop "
-          f"{stats['achieved_hz']:.1f} Hz, jitter p99 {stats['jitter_ms']['p99']:.3f} ms, missed "
-          f"{stats['missed_deadlines']}; |du| max before switch {before.max():.4f}, after {after.max():.4f}; "
-          f"telemetry {got}")
+    print(f"\ncircle: RMS x {rms[3]:.4f} y {rms[4]:.4f} z {rms[5]:.4f} m; |du| max before switch {before.max():.4f}, "
+          f"after {after.max():.4f}; telemetry {got}")
     assert after.max() <= 3.0 * before.max() + 0.02
 
 
-@pytest.mark.realtime
-def test_real_time_attitude_level_circle(tmp_path):
-    sim, port = start_offboard_sim(tmp_path)
-    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", level="attitude", telemetry=False)
-    svc = OffboardService(cfg)
-    try:
-        svc.start()
-        assert svc.level == "attitude"
-        r = fly_mission(svc, "circle", duration=12.0, say=lambda m: None)
-        stats = svc.loop.stats()
-    finally:
-        svc.close()
-        sim.stop()
-    print(f"\nattitude-level circle (erlsm): RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} z {r.rms[5]:.4f} m, missed "
-          f"{stats['missed_deadlines']}")
+def test_attitude_level_circle():
+    f = fly_virtual("erlsm", "circle", duration=12.0, level="attitude")
+    r = f.result
+    print(f"\nattitude-level circle (erlsm): RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} z {r.rms[5]:.4f} m")
+    assert f.service.level == "attitude"
     assert r.completed, r.reason
     assert np.all(r.rms[3:6] < 0.05), r.rms
 
 
-@pytest.mark.realtime
 def test_pause_resume_and_return_over_zenoh(tmp_path):
     """cmd/mission pause and resume: the vehicle holds where the mission was and then flies the rest of it, the
     status says paused (with the battery); cmd/return: refused on the ground with the reason, in the air the
     vehicle's own RTL takes it home from 2 m away and lands it, and it disarms."""
-    sim, port = start_offboard_sim(tmp_path)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    svc = OffboardService(ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="erlsm", name="rtl1",
-                                        zenoh_listen=endpoint))
+    world = VirtualWorld()
     session = None
     try:
-        svc.start()
+        svc = world.service(ServiceConfig(controller="erlsm", name="rtl1", zenoh_listen=endpoint))
+        clock = svc.clock
         session = open_session("peer", connect=endpoint)
         client = CommandClient(session, "rtl1", timeout=5.0)
         statuses: list = []
@@ -201,11 +185,13 @@ def test_pause_resume_and_return_over_zenoh(tmp_path):
         reply = client.call("mission", {"action": "pause"})
         assert reply.ok, reply.message
         held = np.asarray(svc.plan.sample(svc.t + 60.0).pos, float)   # where the slowed clock stops the reference
-        time.sleep(1.5)                                   # the 1 s stop along the path, and settling
+        clock.sleep(1.5)                                  # the 1 s stop along the path, and settling
         drift = []
         for _ in range(15):
-            time.sleep(0.1)
+            clock.sleep(0.1)
             drift.append(float(np.linalg.norm(svc.last_state.X[3:6] - held)))
+        svc.publish_status()
+        assert _wait_wall(lambda: statuses and statuses[-1].paused, 5.0), statuses[-1:]
         paused_status = statuses[-1]
         reply = client.call("mission", {"action": "resume"})
         assert reply.ok, reply.message
@@ -213,9 +199,7 @@ def test_pause_resume_and_return_over_zenoh(tmp_path):
         away = svc.last_state.X[3:6].copy()
         reply = client.call("return")
         assert reply.ok, (reply.message, "\n".join(m for _, _, m in svc.events))
-        end = time.monotonic() + 10
-        while svc.mode != "RTL" and time.monotonic() < end:       # pymavlink names PX4 AUTO.RTL "RTL"
-            time.sleep(0.05)
+        clock.wait_for(lambda: svc.mode == "RTL", 10.0)    # pymavlink names PX4 AUTO.RTL "RTL"
         mode_seen = svc.mode
         assert svc.wait_disarmed(60.0)
         landed = svc.last_state.X[3:6].copy()
@@ -223,14 +207,22 @@ def test_pause_resume_and_return_over_zenoh(tmp_path):
     finally:
         if session is not None:
             session.close()
-        svc.close()
-        sim.stop()
+        world.close()
     assert max(drift) < 0.03, drift                        # stopped on the path, and held there
     assert paused_status.paused and paused_status.mission and 0.3 < paused_status.progress < 0.9, paused_status
     assert 0.0 < paused_status.battery <= 1.0 and paused_status.voltage > 3.0, paused_status
     assert mode_seen == "RTL"
     assert np.linalg.norm(away[0:2] - home[0:2]) > 1.5, (home, away)
     assert np.linalg.norm(landed[0:2] - home[0:2]) < 0.3 and abs(landed[2] - home[2]) < 0.05, (home, landed)
+
+
+def _wait_wall(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.02)
+    return bool(pred())
 
 
 def _drop_every_20th_measurement(msg) -> bool:
@@ -241,30 +233,26 @@ def _drop_every_20th_measurement(msg) -> bool:
 
 
 @pytest.mark.parametrize("sync", [True, False], ids=["measurement-sync", "no-sync"])
-@pytest.mark.realtime
-def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(tmp_path, sync):
-    """5 % of the vehicle's periods lose their measurement on the way (an rx filter on the service's real link):
-    those periods find no new state. With measurement sync (the default) the service sends the last setpoint
-    again and HPC differences the real interval next time; without it HPC reads a zero acceleration and feeds
-    the whole input back as a perturbation (tests/test_measurement_sync.py has the offline arithmetic). Without
+def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(sync):
+    """5 % of the vehicle's periods lose their measurement on the way (an rx filter on the service's link, in
+    virtual time): those periods find no new state. With measurement sync (the default) the service sends the last
+    setpoint again and HPC differences the real interval next time; without it HPC reads a zero acceleration and
+    feeds the whole input back as a perturbation (tests/test_measurement_sync.py has the same at 10 %). Without
     sync, the thesis's arithmetic is flown (the printed Sign switch and the unfiltered HPC, filter_hz=None): the
-    flown form's 10 Hz filter on Gamma(t - tau) passes only 27 % of such a spike (without sync it flew the circle
-    at 1.3 and 4.2 mm (worst axis) in 2 of 3 runs here, but once 19 cm; with sync 3.9-13 mm in 3 runs), and the
-    flown tanh switch with the unfiltered HPC flew it at 0.5 mm without sync (2026-12-21): what the sync buys
-    the flown form is not shown here."""
-    sim, port = start_offboard_sim(tmp_path, tag=f"sim-{sync}")
-    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", telemetry=False,
-                        measurement_sync=sync,
-                        controller_options={} if sync else {"filter_hz": None, "switch": "sign"})
-    svc = OffboardService(cfg)
+    flown form's 10 Hz filter on Gamma(t - tau) passes only 27 % of such a spike, and the flown tanh switch with
+    the unfiltered HPC flew it at 0.5 mm without sync (2026-12-21): what the sync buys the flown form is not
+    shown here."""
+    world = VirtualWorld()
     try:
+        svc = world.service(ServiceConfig(controller="hpc-erlsm", telemetry=False, measurement_sync=sync,
+                                          controller_options={} if sync else {"filter_hz": None, "switch": "sign"}),
+                            start=False)
         svc.start()
         svc.link.add_rx_filter(_drop_every_20th_measurement)
         r = fly_mission(svc, "circle", duration=8.0, ready_timeout=30.0, say=lambda m: None)
         repeats = svc.repeats
     finally:
-        svc.close()
-        sim.stop()
+        world.close()
     print(f"\nhpc-erlsm, 5 % of measurements lost, sync={sync}: {r.reason}, RMS x {r.rms[3]:.4f} y {r.rms[4]:.4f} "
           f"z {r.rms[5]:.4f} m, {repeats} periods repeated")
     if sync:
@@ -305,29 +293,29 @@ def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
     assert lost_after < 4.0
 
 
-@pytest.mark.realtime
-def test_stopping_the_service_makes_the_vehicle_fail_safe(tmp_path):
-    gcs = Client()
-    sim, port = start_offboard_sim(tmp_path, gcs_port=gcs.port, tag="sim-failsafe")
-    out = (tmp_path / "svc.out").open("w")
-    proc = subprocess.Popen([*quadstation_command(), "offboard", "--connect", f"udpin://127.0.0.1:{port}",
-                             "--controller", "erlsm", "--mission", "hover", "--no-telemetry"],
-                            stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+def test_stopping_the_service_makes_the_vehicle_fail_safe():
+    """The service stops sending in the air (closed, as a killed process stops): the vehicle's own offboard-loss
+    failsafe takes over after COM_OF_LOSS_T and says so (virtual time; the vehicle and its clock run on)."""
+    world = VirtualWorld()
+    said: list = []
+    say = world.vehicle.say
+    world.vehicle.say = lambda severity, text: (said.append(text), say(severity, text))
     try:
-        assert gcs.wait("HEARTBEAT", timeout=10) is not None
-        end = time.monotonic() + 40
-        while time.monotonic() < end and "mission hover started" not in (tmp_path / "svc.out").read_text():
-            time.sleep(0.1)
-        time.sleep(1.5)
-        proc.send_signal(signal.SIGKILL)
-        text = wait_text(gcs, "offboard setpoints lost", timeout=5.0)
+        svc = world.service(ServiceConfig(controller="erlsm", telemetry=False))
+        assert svc.wait_service_time(1.2)
+        assert svc.arm(timeout=10.0)[0]
+        assert svc.start_mission("hover")[0]
+        assert svc.wait_service_time(3.0)
+        t_stop = world.clock.now()
+        svc.close()
+        assert world.clock.wait_for(lambda: world.vehicle.failsafe is not None, 5.0)
+        lost_after = world.clock.now() - t_stop
     finally:
-        if proc.poll() is None:
-            terminate(proc)
-        out.close()
-        sim.stop()
-        gcs.close()
-    assert text is not None, (tmp_path / "svc.out").read_text()[-2000:]
+        world.close()
+    assert "offboard setpoints lost" in world.vehicle.failsafe
+    assert any("offboard setpoints lost" in t for t in said), said
+    timeout = world.vehicle.settings.offboard_loss_timeout
+    assert timeout <= lost_after < timeout + 0.1, (lost_after, timeout)
 
 
 @pytest.mark.realtime

@@ -192,11 +192,12 @@ def _record_flight(tmp_path, seconds: float = 2.0) -> tuple[Path, dict]:
 
 
 @pytest.mark.parametrize("speed", [1.0, 4.0])
-@pytest.mark.realtime
 def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
-    """A recording replayed on zenoh and recorded again: the same messages, key by key, in the same order, and
-    the same spacing divided by the speed (each message within 30 ms of its due time, the span within 5 %);
-    display copies made for the web view."""
+    """A recording replayed on zenoh and recorded again: the same messages, key by key, in the same order; each
+    sent at its recorded time divided by the speed (on a virtual clock, where the pacing is exact and a host's
+    stall cannot move it: within 1 us of its due time, the span the recorded span / speed); display copies made
+    for the web view at 30 Hz per topic in replay time, as live."""
+    from gcs.clock import VirtualClock
     from gcs.telemetry.replay import replay
 
     src, counts = _record_flight(tmp_path)
@@ -204,10 +205,12 @@ def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
     play_session = open_session("peer", listen=endpoint)
     rec_session = open_session("peer", connect=endpoint)
     out = tmp_path / "again.mcap"
+    sent: list = []
     try:
         rec = McapRecorder(rec_session, out, with_display=True)
         time.sleep(1.0)
-        stats = replay(play_session, src, speed=speed)
+        clock = VirtualClock()
+        stats = replay(play_session, src, speed=speed, clock=clock, on_send=lambda k, t, d: sent.append((k, t, d)))
         assert _wait(lambda: rec.recorded >= stats.messages + stats.display_copies, 10.0)
         rec.close()
     finally:
@@ -216,19 +219,19 @@ def test_replay_reproduces_the_sequence_and_its_timing(tmp_path, speed):
     a = list(read_messages(src, tolerate_truncation=False))
     b = [m for m in read_messages(out, tolerate_truncation=False) if "/display/" not in m[0]]
     assert [(k, d) for k, _s, _l, _p, d in a] == [(k, d) for k, _s, _l, _p, d in b]
-    assert stats.messages == sum(counts.values())
-    ta = [(m[2] - a[0][2]) * 1e-9 / speed for m in a]
-    tb = [(m[2] - b[0][2]) * 1e-9 for m in b]
-    err = max(abs(x - y) for x, y in zip(ta, tb, strict=True))
-    print(f"\nreplay at {speed:g}x: {stats.messages} messages, span {tb[-1]:.3f} s against {ta[-1]:.3f} s, worst "
-          f"offset {err * 1e3:.1f} ms, {stats.display_copies} display copies, {stats.late} late")
-    assert err < 0.03, err
-    assert abs(tb[-1] - ta[-1]) <= 0.05 * ta[-1]
+    assert stats.messages == sum(counts.values()) and stats.late == 0
+    due = [(m[2] - a[0][2]) * 1e-9 / speed for m in a]
+    at = [t for _k, t, display in sent if not display]
+    err = max(abs(x - y) for x, y in zip(due, at, strict=True))
+    print(f"\nreplay at {speed:g}x: {stats.messages} messages, span {at[-1]:.3f} s against {due[-1]:.3f} s, worst "
+          f"offset {err * 1e6:.3f} us, {stats.display_copies} display copies")
+    assert err < 1e-6, err
+    assert stats.wall_s == pytest.approx(due[-1], abs=1e-6)
     display = [m for m in read_messages(out, tolerate_truncation=False) if "/display/" in m[0]]
-    assert display and len(display) == stats.display_copies
-    # n copies throttled at 30 Hz span n - 1 intervals: at 4x the replay lasts 0.5 s, and n / span read 32.4 Hz
-    per_topic_hz = max(sum(1 for m in display if m[0].endswith(t)) - 1 for t in ("state", "errors")) / tb[-1]
-    assert 20.0 <= per_topic_hz <= 32.0                             # 30 Hz per topic in replay time, as live
+    assert display and len(display) == stats.display_copies == sum(d for _k, _t, d in sent)
+    # n copies throttled at 30 Hz span n - 1 intervals: at 4x the replay lasts 0.5 s
+    per_topic_hz = max(sum(1 for k, _t, d in sent if d and k.endswith(t)) - 1 for t in ("state", "errors")) / at[-1]
+    assert 20.0 <= per_topic_hz <= 30.5                             # 30 Hz per topic in replay time, as live
 
 
 def test_replay_refuses_bad_input(tmp_path, capsys):
@@ -247,14 +250,14 @@ def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
     plots."""
     from gcs.telemetry.report import load_flights, rms_table
     from offboard.service.records import RunningRms  # noqa: F401 - the rule the report's "mission" row follows
-    from offboard.service_cli import run_trial
+    from offboard.trial import run_trial
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_session = open_session("peer", listen=endpoint)
     path = tmp_path / "trial.mcap"
     try:
         rec = McapRecorder(rec_session, path)
-        out = run_trial("hpc-erlsm", "circle", duration=6.0, lockstep=True, telemetry=True, zenoh_connect=endpoint,
+        out = run_trial("hpc-erlsm", "circle", duration=6.0, mode="lockstep", telemetry=True, zenoh_connect=endpoint,
                         name="rep1", say=lambda m: None)
         time.sleep(1.0)
         rec.close()

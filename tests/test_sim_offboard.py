@@ -49,8 +49,8 @@ def attitude_sp(roll=0.0, pitch=0.0, yaw=0.0, thrust=0.5, rates=(0.0, 0.0, 0.0),
 def stream(c: Client, make, seconds: float, period: float = 0.05, until=None, texts: list | None = None):
     """Send make() every period for up to `seconds`; return the first message for which until(msg) holds.
     Each STATUSTEXT seen is appended to `texts`, so a failed wait can say what the vehicle reported."""
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    end = c.now() + seconds
+    while c.now() < end:
         c.send(make())
         new = c.pump(period, early=False)
         c.inbox.clear()
@@ -169,25 +169,24 @@ def test_lockstep_torque_level_is_deterministic_and_faster_than_real_time(make_s
 
 
 # --- real time: position setpoints, stream rules, failsafe ------------------------------------------------------
-@pytest.mark.realtime
-def test_offboard_needs_a_fresh_valid_stream(make_sim):
-    srv, api, gcs = make_sim()
+def test_offboard_needs_a_fresh_valid_stream(make_virtual_sim):
+    srv, api, gcs = make_virtual_sim()
     for _ in range(3):
         api.send(local_sp(z=-1.0))
-    time.sleep(0.7)                                      # the stream stopped 0.7 s ago: not > 2 Hz
+    api.sleep(0.7)                                      # the stream stopped 0.7 s ago: not > 2 Hz
     assert api.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == M.MAV_RESULT_TEMPORARILY_REJECTED
     # a stream of NaN setpoints is no stream: each is rejected (and said so), none is taken
     api.drain()
     for _ in range(5):
         api.send(local_sp(x=NAN, z=-1.0))
-        time.sleep(0.02)
+        api.sleep(0.02)
     assert wait_text(api, "Setpoint rejected") is not None
     assert srv.runtimes[0].vehicle.offboard.rejected == 5
     assert api.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == M.MAV_RESULT_TEMPORARILY_REJECTED
     # actuator group 1 is not a setpoint of this vehicle
     for _ in range(3):
         api.send(M.MAVLink_set_actuator_control_target_message(0, 1, 1, 1, [0.0] * 8))
-    time.sleep(0.1)
+    api.sleep(0.1)
     assert api.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert srv.runtimes[0].vehicle.offboard.ignored == 3
     # one fresh valid setpoint is enough (MAVSDK's Offboard.start sends one, then the mode command)
@@ -195,12 +194,11 @@ def test_offboard_needs_a_fresh_valid_stream(make_sim):
     assert api.command(M.MAV_CMD_DO_SET_MODE, CUSTOM, 6, 0).result == M.MAV_RESULT_ACCEPTED
 
 
-@pytest.mark.realtime
-def test_position_and_velocity_setpoints_then_loss_failsafe(make_sim):
+def test_position_and_velocity_setpoints_then_loss_failsafe(make_virtual_sim):
     # COM_OF_LOSS_T 2 s of sim time is 0.8 s of wall time at SPEED 2.5: a stall of the sending test process
     # (a loaded CI machine once stalled it past 0.5 s of sim time) must not fail the vehicle safe mid-test.
     params = {"COM_OF_LOSS_T": 2.0, "SIM_OBL_LAND_T": 1.0, "COM_DISARM_LAND": 0.5}
-    srv, api, gcs = make_sim(speed=SPEED, params=params)
+    srv, api, gcs = make_virtual_sim(speed=SPEED, params=params)
     rt = srv.runtimes[0]
     texts: list[str] = []
     stream(api, lambda: local_sp(z=-1.0), 0.2, texts=texts)
@@ -231,9 +229,8 @@ def test_position_and_velocity_setpoints_then_loss_failsafe(make_sim):
     assert api.wait("HEARTBEAT", lambda h: not h.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED, 8) is not None
 
 
-@pytest.mark.realtime
-def test_attitude_and_body_rate_setpoints(make_sim):
-    srv, api, gcs = make_sim(speed=SPEED, params={"MIS_TAKEOFF_ALT": 1.0, "COM_OF_LOSS_T": 2.0})
+def test_attitude_and_body_rate_setpoints(make_virtual_sim):
+    srv, api, gcs = make_virtual_sim(speed=SPEED, params={"MIS_TAKEOFF_ALT": 1.0, "COM_OF_LOSS_T": 2.0})
     hover = param(api, "MPC_THR_HOVER")
     assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
     assert api.command(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, NAN, NAN, NAN, NAN).result == M.MAV_RESULT_ACCEPTED
@@ -256,6 +253,6 @@ def test_attitude_and_body_rate_setpoints(make_sim):
     # out-of-range thrust is rejected, not applied
     before = srv.runtimes[0].vehicle.offboard.rejected
     api.send(attitude_sp(thrust=2.0))
-    time.sleep(0.1)
+    api.sleep(0.1)
     assert srv.runtimes[0].vehicle.offboard.rejected == before + 1
     assert srv.runtimes[0].vehicle.offboard.target.thrust == pytest.approx(hover, abs=1e-6)

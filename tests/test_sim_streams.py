@@ -8,7 +8,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_peer import Client
@@ -26,18 +25,17 @@ def collect(c: Client, seconds: float) -> list:
 def times_of(c: Client, kind: str, seconds: float) -> np.ndarray:
     c.drain()
     out = []
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        for m in c.pump(end - time.monotonic()):
+    end = c.now() + seconds
+    while c.now() < end:
+        for m in c.pump(end - c.now()):
             if m.get_type() == kind:
-                out.append(time.monotonic())
+                out.append(c.now())
         c.inbox.clear()
     return np.array(out)
 
 
-@pytest.mark.realtime
-def test_default_streams_and_their_contents_at_rest(make_sim):
-    srv, api, gcs = make_sim()
+def test_default_streams_and_their_contents_at_rest(make_virtual_sim):
+    srv, api, gcs = make_virtual_sim()
     msgs = collect(api, 2.0)
     count: dict = {}
     for m in msgs:
@@ -85,9 +83,8 @@ def test_default_streams_and_their_contents_at_rest(make_sim):
     assert "MISSION_CURRENT" in last and last["MISSION_CURRENT"].total == 0
 
 
-@pytest.mark.realtime
-def test_message_interval_per_link_up_to_the_control_rate(make_sim):
-    srv, api, gcs = make_sim()
+def test_message_interval_per_link_up_to_the_control_rate(make_virtual_sim):
+    srv, api, gcs = make_virtual_sim()
     assert api.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 5000).result == \
         M.MAV_RESULT_ACCEPTED
     t = times_of(api, "ATTITUDE", 2.0)
@@ -172,9 +169,8 @@ def test_lockstep_streams_run_on_simulated_time(make_sim):
     assert len(hb) >= 1 and srv.runtimes[0].vehicle.t == t_frozen   # time stands still; the link stays up
 
 
-@pytest.mark.realtime
-def test_telemetry_in_flight(make_sim):
-    srv, api, gcs = make_sim(speed=2.5, params={"MIS_TAKEOFF_ALT": 1.0})
+def test_telemetry_in_flight(make_virtual_sim):
+    srv, api, gcs = make_virtual_sim(speed=2.5, params={"MIS_TAKEOFF_ALT": 1.0})
     api.drain()
     rest = api.wait("BATTERY_STATUS", timeout=3)
     assert api.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED

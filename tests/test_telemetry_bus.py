@@ -118,8 +118,9 @@ def test_display_due_grid_and_stalls():
     assert all(display_due(last, "events", 10.0, period) for _ in range(3))   # events: every one
 
 
-@pytest.mark.realtime
 def test_display_copy_is_decimated(peers):
+    """A 200 Hz stream for 1 s, stamped on its own grid (publish(now=...)), through real zenoh: every sample on the
+    full key, and a display copy at most 30 Hz, never closer than 3/4 of its period, and not starved."""
     a, b, _ = peers
     full, display = [], []
     s1 = TelemetrySubscriber(b, "quad/v2/state", lambda k, p: full.append(p))
@@ -127,22 +128,18 @@ def test_display_copy_is_decimated(peers):
     pub = TelemetryPublisher(a, "v2", display_hz=30.0)
     try:
         assert wait_for(lambda: pub.matching("state") and pub.matching("state", display=True))
-        period, duration = 0.005, 1.0
-        t0 = time.monotonic()
-        i = 0
-        while (now := time.monotonic()) - t0 < duration:  # a 200 Hz loop on absolute deadlines
+        period, n = 0.005, 200
+        t0 = 1000.0
+        for i in range(n):                   # a 200 Hz loop's stamps, sent as fast as zenoh takes them
+            now = t0 + i * period
             pub.publish("state", sc.StateMsg(t=now - t0, X=[0.0] * 6, Xdot=[0.0] * 6), now=now)
-            i += 1
-            time.sleep(max(0.0, t0 + i * period - time.monotonic()))
-        elapsed = time.monotonic() - t0
-        assert wait_for(lambda: len(full) == i)
+        elapsed = n * period
+        assert wait_for(lambda: len(full) == n)
         time.sleep(0.1)
-        rate = len(display) / elapsed
-        assert i > 120  # the loop really ran well above the display rate
-        assert len(display) <= 30.0 * elapsed + 1, rate
-        assert len(display) >= 20.0 * elapsed, rate  # and the display copy is not starved
+        assert len(display) <= 30.0 * elapsed + 1, len(display)
+        assert len(display) >= 20.0 * elapsed, len(display)  # and the display copy is not starved
         gaps = [q.t - p.t for p, q in zip(display, display[1:], strict=False)]
-        assert min(gaps) >= 0.75 / 30.0 - 1e-9  # never closer than 3/4 period, a stalled loop included
+        assert min(gaps) >= 0.75 / 30.0 - 1e-9  # never closer than 3/4 period
     finally:
         pub.close()
         s1.close()

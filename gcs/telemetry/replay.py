@@ -13,12 +13,13 @@ from __future__ import annotations
 
 import math
 import threading
-import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
 
+from gcs.clock import WALL
 from gcs.telemetry.bus import DISPLAY_HZ, display_due
 from gcs.telemetry.recorder import read_messages
 from gcs.telemetry.schemas import SCHEMAS, TOPIC_SCHEMAS, display_key, parse_key
@@ -37,7 +38,10 @@ class ReplayStats:
 
 
 def replay(session: zenoh.Session, path: str | Path, *, speed: float = 1.0, stop: threading.Event | None = None,
-           display_hz: float | None = DISPLAY_HZ) -> ReplayStats:
+           display_hz: float | None = DISPLAY_HZ, clock=WALL,
+           on_send: Callable[[str, float, bool], None] | None = None) -> ReplayStats:
+    """Republish a recording: each message at its recorded time since the first, divided by `speed`, on `clock`
+    (gcs.clock: the wall's by default); on_send(key, clock time, display copy) after each put."""
     if not (isinstance(speed, int | float) and math.isfinite(speed) and 0 < speed <= MAX_SPEED):
         raise ValueError(f"speed must be a number in (0, {MAX_SPEED:g}] (got {speed!r})")
     path = Path(path)
@@ -49,7 +53,7 @@ def replay(session: zenoh.Session, path: str | Path, *, speed: float = 1.0, stop
     period = 1.0 / display_hz if display_hz else None
     stats = ReplayStats()
     t_first = None
-    start = time.monotonic()
+    start = clock.now()
     try:
         for topic_key, _schema, log_ns, _pub_ns, data in read_messages(path):
             if stop.is_set():
@@ -58,23 +62,27 @@ def replay(session: zenoh.Session, path: str | Path, *, speed: float = 1.0, stop
                 t_first = log_ns
             rel = (log_ns - t_first) * 1e-9
             due = start + rel / speed
-            delay = due - time.monotonic()
-            if delay > 0 and stop.wait(delay):
+            delay = due - clock.now()
+            if delay > 0 and clock.wait_event(stop, delay):
                 break
-            if time.monotonic() - due > 0.01:
+            if clock.now() - due > 0.01:
                 stats.late += 1
             pair = pubs.get(topic_key)
             if pair is None:
                 pair = pubs[topic_key] = _publishers(session, topic_key, period is not None)
             pair[0].put(data)
+            if on_send is not None:
+                on_send(topic_key, clock.now(), False)
             stats.messages += 1
             stats.keys[topic_key] = stats.keys.get(topic_key, 0) + 1
             stats.recorded_s = rel
             if pair[1] is not None and display_due(last_display, topic_key, rel / speed, period):
                 pair[1].put(data)
+                if on_send is not None:
+                    on_send(topic_key, clock.now(), True)
                 stats.display_copies += 1
     finally:
-        stats.wall_s = time.monotonic() - start
+        stats.wall_s = clock.now() - start
         for pub, disp in pubs.values():
             for p in (pub, disp):
                 if p is not None:

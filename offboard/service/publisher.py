@@ -34,6 +34,7 @@ STATUS_PERIOD = 0.5          # s between periodic status samples
 PLAN_PERIOD = 2.0            # s between periodic plan samples (a display that joins late draws the plan)
 TLOG_PERIOD = 0.1            # s between batches of raw link traffic on quad/<vehicle>/link/tlog (gcs.tlog)
 TLOG_HOLD = 2.0              # s of raw link traffic kept while no recorder subscribes
+BACKPRESSURE_S = 2.0         # s of wall time a driven clock's period waits for room in a full telemetry queue
 SESSION_LINGER = 0.2         # s between the last telemetry put and closing the zenoh session
 PLAN_POINTS = 400            # points of a plan's path on the plan topic
 
@@ -71,7 +72,15 @@ class Publisher:
 
     # --- from the loop and the actions ------------------------------------------------------------------------
     def queue(self, record) -> None:
+        """Never blocks a real-time loop: a full queue drops its oldest period (counted). On a driven clock (a
+        lockstep or virtual flight, faster than the wall) the loop waits for room instead, up to BACKPRESSURE_S
+        of wall time, so a recording of it has every period."""
         q = self._q
+        if len(q) == q.maxlen and self.svc.clock.driven:
+            self._ready.set()
+            end = time.monotonic() + BACKPRESSURE_S
+            while len(q) == q.maxlen and time.monotonic() < end and not self._closed:
+                time.sleep(0.0005)
         if len(q) == q.maxlen:
             self.dropped += 1
         q.append(record)
