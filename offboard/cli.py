@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+
+from sim_bridge.process import PARENT_ENV, die_with_parent
 
 
 def _reproduce(argv):
@@ -132,6 +135,9 @@ COMMANDS = {
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    parent = os.environ.pop(PARENT_ENV, None)
+    if parent is not None and parent.isdigit():     # a child of `quadstation up` or a SimProcess: die with it
+        die_with_parent(int(parent))
     top = argparse.ArgumentParser(
         prog="quadstation",
         description="Ground station and offboard control for quadrotors, flying the robust controllers of a "

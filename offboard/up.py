@@ -211,7 +211,7 @@ class _FleetMember:
     name. A stop sends it SIGINT: it lands its vehicle and exits."""
 
     def __init__(self, args, name: str, index: int, endpoint: str, workdir: Path):
-        from sim_bridge.process import quadstation_command
+        from sim_bridge.process import child_env, quadstation_command
 
         self.name = name
         self.mission_done = False
@@ -228,7 +228,7 @@ class _FleetMember:
             argv.append("--quiet")
         self.proc = subprocess.Popen([*quadstation_command(), *argv], stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, stdin=subprocess.PIPE, text=True, bufsize=1,
-                                     start_new_session=True)
+                                     start_new_session=True, env=child_env())
         self._marker = f"{args.mission} with {args.controller}: "
         self._thread = threading.Thread(target=self._copy, name=f"fleet-{name}", daemon=True)
         self._thread.start()
@@ -320,12 +320,12 @@ class _Process:
     what = ""
 
     def __init__(self, argv: list[str], log_path: Path):
-        from sim_bridge.process import quadstation_command
+        from sim_bridge.process import child_env, quadstation_command
 
         self.log_path = log_path
         self._out = log_path.open("w")
         self.proc = subprocess.Popen([*quadstation_command(), *argv], stdout=self._out, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, start_new_session=True)
+                                     stdin=subprocess.DEVNULL, start_new_session=True, env=child_env())
 
     def _wait_line(self, prefix: str, timeout: float) -> str | None:
         end = time.monotonic() + timeout

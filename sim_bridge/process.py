@@ -1,9 +1,15 @@
 """`quadstation sim` as a child process: started on given ports with a bounded life, stopped with SIGTERM
 (then SIGKILL), its output and exit statistics kept in files. Used by the end-to-end tests and benchmarks,
-and by anything that needs a simulated vehicle in its own process."""
+and by anything that needs a simulated vehicle in its own process.
+
+Children die with their parent: every `quadstation` child started here or by `quadstation up` gets
+PARENT_ENV=<the parent's pid> (child_env), and the child's command line (offboard/cli.py) then asks the kernel
+for SIGTERM when that parent goes (die_with_parent: prctl PR_SET_PDEATHSIG), so a parent killed with SIGKILL
+leaves no simulated vehicle, web view or recorder behind holding its ports."""
 
 from __future__ import annotations
 
+import ctypes
 import itertools
 import json
 import os
@@ -62,6 +68,29 @@ def free_port() -> int:
     raise RuntimeError(f"no free port on 127.0.0.1 in {_LOWEST_PORT}-{high - 1} after 1000 tries")
 
 
+PARENT_ENV = "QUADSTATION_PARENT_PID"
+PR_SET_PDEATHSIG = 1
+
+
+def child_env(env: dict | None = None) -> dict:
+    """The environment for a `quadstation` child that must not outlive this process (see the module doc)."""
+    return {**(os.environ if env is None else env), PARENT_ENV: str(os.getpid())}
+
+
+def die_with_parent(parent_pid: int, sig: int = signal.SIGTERM) -> bool:
+    """In a child: have the kernel send `sig` when the parent that started it goes (Linux's PR_SET_PDEATHSIG,
+    tied to the parent's thread that forked it: up starts its children from its main thread), and send it now if
+    that parent is already gone (it died before this ran). False where prctl is not available (not Linux)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        ok = libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+    if os.getppid() != parent_pid:
+        os.kill(os.getpid(), sig)
+    return ok
+
+
 def quadstation_command() -> list[str]:
     """`quadstation` from this interpreter's environment (the console script), else the same entry point."""
     script = Path(sys.executable).with_name("quadstation")
@@ -112,7 +141,7 @@ class SimProcess:
         # a session of its own: a Ctrl-C in the terminal goes to the owner only, which lands the vehicle first
         # and then stops the simulator itself (quadstation up)
         self.proc = subprocess.Popen(self.cmd, stdout=self._out, stderr=self._err, stdin=subprocess.DEVNULL,
-                                     cwd=ROOT, start_new_session=True)
+                                     cwd=ROOT, start_new_session=True, env=child_env())
         self.returncode: int | None = None
 
     def alive(self) -> bool:

@@ -1,0 +1,71 @@
+"""A `quadstation up` killed with SIGKILL (no chance to clean up) leaves no simulated vehicle, web view or fleet
+member behind holding its ports: each child asks the kernel to end it with its parent (sim_bridge/process.py,
+die_with_parent: PR_SET_PDEATHSIG)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+from sim_bridge.process import PARENT_ENV, _bindable, free_port, quadstation_command, terminate
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out += [int(c) for c in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"           # a zombie is gone, only not yet reaped
+
+
+def _wait(pred, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.1)
+    return bool(pred())
+
+
+def test_a_killed_up_leaves_no_vehicle_or_web_view_behind(tmp_path):
+    api, web_port, endpoint = free_port(), free_port(), f"tcp/127.0.0.1:{free_port()}"
+    out_path = tmp_path / "up.out"
+    with out_path.open("w") as out:
+        proc = subprocess.Popen([*quadstation_command(), "up", "--mission", "none", "--api-port", str(api),
+                                 "--web-port", str(web_port), "--zenoh-listen", endpoint],
+                                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    children: list[int] = []
+    try:
+        assert _wait(lambda: "web view: http" in out_path.read_text() or proc.poll() is not None, 90.0), \
+            out_path.read_text()[-2000:]
+        assert proc.poll() is None, out_path.read_text()[-2000:]
+        children = _children(proc.pid)
+        assert len(children) >= 2, children                  # the simulated vehicle and the web view
+        for c in children:                                   # each was told who its parent is
+            assert f"{PARENT_ENV}={proc.pid}".encode() in Path(f"/proc/{c}/environ").read_bytes()
+        assert not _bindable(web_port)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        gone = _wait(lambda: not any(_alive(c) for c in children), 20.0)
+        left = [c for c in children if _alive(c)]
+    finally:
+        for c in children:
+            if _alive(c):
+                os.kill(c, signal.SIGKILL)
+        if proc.poll() is None:
+            terminate(proc)
+    assert gone, f"still running after their parent was killed: {left}"
+    assert _wait(lambda: _bindable(web_port) and _bindable(api), 10.0)     # their ports free again
