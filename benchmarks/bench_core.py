@@ -18,12 +18,10 @@ from __future__ import annotations
 
 import argparse
 import cProfile
-import datetime as _dt
 import io
 import json
 import math
 import os
-import platform
 import pstats
 import subprocess
 import sys
@@ -33,9 +31,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import ROOT, machine_line  # noqa: E402  (puts the project on sys.path)
 
 from offboard.controllers.registry import available, make_controller  # noqa: E402
 from offboard.montecarlo import Variations, run_montecarlo  # noqa: E402
@@ -47,18 +43,11 @@ from sim_bridge.simulate import simulate  # noqa: E402
 TARGETS = {"controller_step_us_median": 50.0, "sim_realtime_factor": 100.0, "batch_vehicle_seconds_per_s": 1e4}
 
 
-def machine() -> dict:
-    try:
-        load = os.getloadavg()
-    except OSError:
-        load = None
-    return {
-        "date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu_count": os.cpu_count(),
-        "numba_threads": numba.get_num_threads(), "numba_threading_layer": _threading_layer(),
-        "python": platform.python_version(), "numpy": np.__version__, "numba": numba.__version__,
-        "platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-        "load_average": load,
-    }
+def machine_facts() -> dict:
+    """common.machine() and numba's threads and threading layer."""
+    facts = machine_facts()
+    facts["numba_threads"], facts["numba_threading_layer"] = numba.get_num_threads(), _threading_layer()
+    return facts
 
 
 def _threading_layer() -> str | None:
@@ -68,7 +57,6 @@ def _threading_layer() -> str | None:
         return None
 
 
-# --- controller step ---------------------------------------------------------------------------------
 def moving_states(n: int, dt: float = 0.005):
     """States along the circle with a small attitude wiggle and tracking error, so the branches of the
     laws (sign changes, limits, filters) are exercised; and the references at the same times."""
@@ -130,6 +118,24 @@ def bench_flight(stack: str, duration: float, repeats: int) -> dict:
     w = float(np.median(walls))
     return {"stack": stack, "duration_s": duration, "wall_s": round(w, 4), "walls": [round(x, 4) for x in walls],
             "realtime_factor": round(flown / w, 1), "diverged": diverged}
+
+
+def bench_virtual(stack: str, duration: float, repeats: int, lockstep: bool = False) -> dict:
+    """A virtual flight (offboard.virtual: the service and the simulated vehicle on one clock over in-memory
+    MAVLink) of `duration` s of the circle from the ground and back: simulated seconds per wall second."""
+    from offboard.virtual import fly_virtual
+
+    fly_virtual(stack, "circle", duration=1.0, lockstep=lockstep)      # load the kernels
+    walls, flown = [], 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        f = fly_virtual(stack, "circle", duration=duration, lockstep=lockstep)
+        walls.append(time.perf_counter() - t0)
+        flown = f.world.clock.now()
+    w = float(np.median(walls))
+    return {"stack": stack, "lockstep": lockstep, "mission_s": duration, "simulated_s": round(flown, 3),
+            "wall_s": round(w, 4), "walls": [round(x, 4) for x in walls], "realtime_factor": round(flown / w, 1),
+            "us_per_period": round(w / (flown / 0.005) * 1e6, 1), "completed": f.result.completed}
 
 
 # --- batch -------------------------------------------------------------------------------------------
@@ -216,9 +222,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", default=None, help="comma-separated process counts to try (default 1,2)")
     args = ap.parse_args(argv)
     q = args.quick
-    facts = machine()
-    print(f"machine: {facts['cpu_count']} CPUs, numpy {facts['numpy']}, numba {facts['numba']} "
-          f"({facts['numba_threads']} threads), load {facts['load_average']}", flush=True)
+    facts = machine_facts()
+    print(machine_line(facts), flush=True)
 
     steps = bench_controller_steps(1000 if q else 5000, 200 if q else 500, 1 if q else 3)
     for name, v in steps.items():
@@ -232,6 +237,12 @@ def main(argv=None) -> int:
             print(f"  flight {name}: {f['realtime_factor']}x real time (wall {f['wall_s']} s for "
                   f"{f['duration_s']} s){' DIVERGED: ' + f['diverged'] if f['diverged'] else ''}", flush=True)
     flight = flights[heaviest]
+    virtual = {}
+    for name in flights:
+        v = virtual[name] = bench_virtual(name, 10.0 if q else 30.0, 1 if q else 3)
+        ratio = flights[name]["realtime_factor"] / v["realtime_factor"]
+        print(f"  virtual flight {name}: {v['realtime_factor']}x real time ({v['us_per_period']} us a period, "
+              f"{v['simulated_s']} s from the ground and back); simulate() is {ratio:.1f}x faster", flush=True)
     stack = args.batch_stack if args.batch_stack in available() else heaviest
     ns = ([int(x) for x in args.batch_n.split(",")] if args.batch_n
           else ([1000] if q else [500, 1000, 2000, 4000, 8000]))
@@ -248,7 +259,9 @@ def main(argv=None) -> int:
         "sim_realtime_factor": flight["realtime_factor"],
         "batch_vehicle_seconds_per_s": batch["best"]["vehicle_seconds_per_s"],
         "reproduce_wall_s": repro["wall_s"],
-        "details": {"flight": flight, "flights": flights, "batch": batch, "batch_profile": prof, "reproduce": repro,
+        "virtual_realtime_factor": {k: v["realtime_factor"] for k, v in virtual.items()},
+        "details": {"flight": flight, "flights": flights, "virtual": virtual, "batch": batch, "batch_profile": prof,
+                    "reproduce": repro,
                     "quick": q, "targets": TARGETS},
         "machine": facts | {"load_average_end": os.getloadavg() if hasattr(os, "getloadavg") else None},
     }

@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from common import machine, machine_line  # (puts the project on sys.path)
 
 from offboard.service import OffboardService, ServiceConfig
 from sim_bridge.process import SimProcess, free_port
@@ -68,7 +69,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--no-telemetry", action="store_true", help="without zenoh telemetry (to see its cost)")
     args = ap.parse_args(argv)
-    out = {"machine": platform.platform(), "python": sys.version.split()[0], "runs": []}
+    facts = machine()
+    print(machine_line(facts), flush=True)
+    out = {"machine": facts, "runs": []}
     for r in (float(x) for x in args.rates.split(",")):
         res = run(r, args.duration, args.controller, telemetry=not args.no_telemetry)
         res["telemetry"] = not args.no_telemetry

@@ -26,11 +26,8 @@ Figures are indicative: the machine (2 cores) is shared, and client and simulato
 from __future__ import annotations
 
 import argparse
-import datetime as _dt
 import json
 import math
-import os
-import platform
 import socket
 import statistics
 import subprocess
@@ -39,8 +36,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import machine, machine_line  # noqa: E402  (puts the project on sys.path)
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from sim_bridge.process import SimProcess, iter_frames  # noqa: E402
@@ -376,15 +372,6 @@ def telemetry_run(workdir: Path, duration: float, hz: float = 200.0) -> dict:
 
 
 # --- main --------------------------------------------------------------------------------------------------------
-def machine() -> dict:
-    try:
-        load = os.getloadavg()
-    except OSError:
-        load = None
-    return {"date": _dt.datetime.now().isoformat(timespec="seconds"), "cpu_count": os.cpu_count(),
-            "python": platform.python_version(), "platform": platform.platform(), "load_average": load}
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
@@ -397,6 +384,7 @@ def main(argv=None) -> int:
     if steps < 10 or duration <= 0:
         ap.error("--steps must be >= 10 and --duration > 0")
     before = machine()
+    print(machine_line(before), flush=True)
     with tempfile.TemporaryDirectory(prefix="bench_sim_") as tmp:
         work = Path(tmp)
         rtt = loopback_rtt()

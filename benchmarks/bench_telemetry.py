@@ -52,9 +52,7 @@ from pathlib import Path
 import numpy as np
 import orjson
 import zenoh
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from common import ROOT, machine, machine_line  # noqa: E402  (puts the project on sys.path)
 
 RATE = 200.0
 LOOP_EVERY = 4                       # the loop topic every 4th period: 50 Hz, as the service
@@ -492,7 +490,9 @@ def main(argv=None) -> int:
         return publisher_child_main(args.publisher_child, args.child_name, args.express == "on")
     seconds = 3.0 if args.quick else args.seconds
     write_samples = 50_000 if args.quick else args.write_samples
-    results = {"machine": {"cpus": os.cpu_count(), "loadavg_before": os.getloadavg()}, "cases": []}
+    facts = machine()
+    print(machine_line(facts), flush=True)
+    results = {"machine": facts, "cases": []}
     with tempfile.TemporaryDirectory(prefix="bench-telemetry-") as tmp:
         expresses = {"off": (False,), "on": (True,), "both": (False, True)}[args.express]
         layouts = args.layout
@@ -521,7 +521,7 @@ def main(argv=None) -> int:
         print(f"recorder alone: {wr['samples_per_s']:.0f} samples/s ({wr['json_mb_per_s']:.1f} MB/s of JSON, "
               f"{wr['vehicles_at_200hz_equivalent']:.0f} vehicles' full-rate telemetry), {wr['written']} of "
               f"{wr['samples']} read back, CPU/wall {wr['cpu_per_wall_s']:.2f}", flush=True)
-    results["machine"]["loadavg_after"] = os.getloadavg()
+    results["machine"]["load_average_after"] = os.getloadavg()
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1))
     return 0

@@ -14,7 +14,6 @@ the page). Targets (issue 5): scene >= 30 Hz, plots >= 10 Hz with 20 s windows, 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import resource
 import subprocess
@@ -25,6 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from browser import VIEWPORT, open_browser, open_page  # noqa: E402
+from common import machine, machine_line, write_json  # noqa: E402
 
 from sim_bridge.process import free_port, quadstation_command, terminate  # noqa: E402
 from web.server import GroundStation  # noqa: E402
@@ -56,6 +56,8 @@ def main(argv=None) -> int:
         os.environ["QUADSTATION_BROWSER_NICE"] = str(args.browser_nice)
         import browser as browser_module
         browser_module.BROWSER_NICE = args.browser_nice
+    facts = machine()
+    print(machine_line(facts), flush=True)
     api, endpoint = free_port(), f"tcp/127.0.0.1:{free_port()}"
     up = subprocess.Popen([*quadstation_command(), "up", "--no-web", "--mission", "hover", "--api-port", str(api),
                            "--zenoh-listen", endpoint, "--name", "b1", "--quiet"],
@@ -103,8 +105,7 @@ def main(argv=None) -> int:
           f"{out['cpu_cores'] * 100:.0f} % of a core")
     print("per tab: websocket messages/s " + ", ".join(f"{x:.1f}" for x in out["tab_ws_msgs_per_s"])
           + "; frames rendered/s " + ", ".join(f"{x:.1f}" for x in out["tab_frames_per_s"]))
-    if args.json:
-        Path(args.json).write_text(json.dumps(out, indent=1))
+    write_json(args.json, {"machine": facts, **out})
     return 0
 
 

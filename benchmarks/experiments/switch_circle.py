@@ -1,10 +1,16 @@
 """What the switching function costs or buys on the thesis's circle, offline (sim_bridge.simulate, exact periods,
 no link): the RMS position error of each stack with the printed Sign and with tanh(S / width), side by side.
 
-    python3 -m uv run python benchmarks/switch_circle.py [--stacks erlsm,hpc-erlsm,tluc-erlsm] [--widths 0.05,0.2]
+    python3 -m uv run python benchmarks/experiments/switch_circle.py [--stacks erlsm,hpc-erlsm,tluc-erlsm]
+        [--widths 0.05,0.2]
         [--duration 20] [--from 2] [--sine]
 
 --sine adds the thesis's input sine (5 % of u_i,max at 1 Hz). Prints x / y / z RMS in mm after --from s.
+
+Finding (2026-12-21, 20 s circle, RMS x / y / z after 2 s, tanh 0.05 against Sign): erlsm 0.68 / 0.76 / 0.11 mm
+against 0.67 / 0.60 / 0.30; hpc-erlsm 0.30 / 0.28 / 0.00 against 0.58 / 0.59 / 0.19; tluc-erlsm (filtered)
+0.30 / 0.28 / 0.00 against 0.44 / 0.46 / 0.19; a wider layer (0.2) costs millimetres (hpc-erlsm 0.96 / 0.86 mm):
+the flown tanh costs nothing on the thesis's circle (docs/offboard-loop.md, "The flown switch").
 """
 
 from __future__ import annotations

@@ -3,11 +3,15 @@ tests/test_offboard_service.py::test_pause_resume_and_return_over_zenoh (the bui
 this process at normal priority, as the test runs them): erlsm climbs 1 m and flies 2 m along x at 0.5 m/s; at
 60 % the mission is paused; after 1.5 s the distance to the held point is sampled 15 times over 1.5 s.
 
-    python3 -m uv run python benchmarks/pause_hold.py [--switch auto|sign|tanh|sat] [--controller erlsm]
+    python3 -m uv run python benchmarks/experiments/pause_hold.py [--switch auto|sign|tanh|sat] [--controller erlsm]
         [--busy 2] [--runs 3]
 
 --busy N runs N busy-looping processes (bounded: they exit with the run) beside the flight, for a loaded
 machine. Prints per run the largest distance, the loop's missed deadlines and what the host stole meanwhile.
+
+Finding (2026-12-21, 2 busy loops, alternating runs, real time): the held erlsm moved 2.8 cm, 3.3 m and 4.9 cm
+with the printed Sign, 0.2, 0.0 and 0.2 cm with the flown tanh (the loop missed 2-6 % of its deadlines either
+way): the reason the service flies tanh (docs/offboard-loop.md, "The flown switch").
 """
 
 from __future__ import annotations

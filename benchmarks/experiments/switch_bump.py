@@ -4,12 +4,18 @@ process, the service in this process, SCHED_FIFO as `quadstation up` asks), hpc-
 55 % of it. Prints the largest period-to-period change of each input (in units of its range) in the 0.5 s after
 the switch and in the 2 s before it, and the mission's RMS.
 
-    python3 -m uv run python benchmarks/switch_bump.py [--to tluc-erlsm] [--blend 0.25] [--sine]
+    python3 -m uv run python benchmarks/experiments/switch_bump.py [--to tluc-erlsm] [--blend 0.25] [--sine]
         [--switch auto|sign|tanh|sat] [--option filter_hz=null ...] [--runs 2]
 
 --sine turns the thesis sine (2 %, 1 Hz) on right after the switch, as the test did before 2026-12-21. --option
 key=json is a builder override for both stacks (ServiceConfig.controller_options), e.g. filter_hz=null for the
 unfiltered HPC and TLUC.
+
+Findings (2026-12-21, real time): the largest period-to-period change of any input in the 0.5 s after the switch,
+in units of its range: 0.07 and 0.23 (thrust, at the blend's end) while the stacks were not told the blended
+input, 4e-4 and 1e-4 once they were (2e-4-9e-4 before the switch); with --sine the unfiltered TLUC went off in
+2 of 3 flights (RMS y 91 mm, x 0.27 m), the 10 Hz filtered one held 0.35 / 0.28 / 0.08 mm
+(docs/offboard-service.md, "Changing controller in flight"; docs/compensator-stability.md, "TLUC").
 """
 
 from __future__ import annotations
@@ -27,8 +33,8 @@ from offboard.service import OffboardService, ServiceConfig
 from offboard.service.flight import MissionThread
 from sim_bridge.process import start_offboard_sim
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from liftoff_jitter import parse_opt  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import parse_options  # noqa: E402
 
 WINDOW = 0.5       # s after the switch
 BEFORE = 2.0       # s before it
@@ -75,7 +81,7 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[], help="builder override key=json (repeatable)")
     ap.add_argument("--runs", type=int, default=2)
     a = ap.parse_args()
-    options = dict(parse_opt(o) for o in a.option)
+    options = parse_options(a.option)
     for i in range(a.runs):
         r = run(a.to, a.blend, a.sine, a.switch, options)
         print(f"run {i}: |du| max after {np.array2string(r['after'], precision=5)} (largest {r['at']:.3f} s after "

@@ -1,15 +1,19 @@
 """How the liftoff threshold shapes a ground start (docs/offboard-service.md, "Ground: compensators until
 liftoff"): lockstep trials over real MAVLink against the built-in sim, the same scenario with the compensator
-held until a fixed height, held until the ground's noise says liftoff (offboard/liftoff.py), and not held,
+held until a fixed height, held until the ground's noise says liftoff (offboard/service/liftoff.py), and not held,
 side by side.
 
-    python3 -m uv run python benchmarks/liftoff_height.py [--stacks hpc-erlsm,tluc-erlsm]
+    python3 -m uv run python benchmarks/experiments/liftoff_height.py [--stacks hpc-erlsm,tluc-erlsm]
         [--perturbations sine,none,mocap,sine+mocap] [--heights auto,run,0.02] [--duration 10] [--seeds 0]
         [--switch sign] [--option filter_hz=null]
 
 Prints per case whether the mission completed, the mission RMS x / y / z (mm) and the largest position error
-of the mission (mm). Lockstep: deterministic but for the sine's phase at liftoff (set by the time the sim
-takes to start).
+of the mission (mm).
+
+Finding (2026-12-21, 10 s circle under the thesis sine, seed 0, lockstep): hpc-erlsm as the service flies it (the
+filtered HPC run from the ground) 0.5 / 0.4 / 0.4 mm against 21.6-72.6 / 62-228 mm held until 2 cm up; the
+unfiltered forms need the hold (docs/offboard-service.md, "Ground"). Lockstep trials are deterministic since
+2026-12-21 (the ground time is the vehicle's), so one seed is one flight.
 """
 
 from __future__ import annotations
@@ -22,8 +26,8 @@ from gcs.sim_perturbations import parse_perturbation
 from offboard.service.liftoff import GROUND_MODES
 from offboard.trial import run_trial
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from liftoff_jitter import parse_opt  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from common import parse_options  # noqa: E402
 
 MOCAP = "noise:ang=0.000873,rate=0.00349,pos=0.001,vel=0.005"     # motion-capture noise (compensator-stability.md)
 # --heights: a ground_compensator mode (auto, run, hold: held until the ground's noise says liftoff, ...), or metres:
@@ -44,7 +48,7 @@ def main() -> None:
     ap.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
                     help="a builder override for the stack, e.g. filter_hz=null (the printed HPC)")
     a = ap.parse_args()
-    options = dict(parse_opt(o) for o in a.option)
+    options = parse_options(a.option)
     heights = [h if h in GROUND_MODES else float(h) for h in a.heights.split(",")]
     for p in a.perturbations.split(","):
         if p not in PERTURBATIONS:
