@@ -101,6 +101,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = build_parser()
     args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    from gcs.signals import stop_on_signals
     from offboard.model.vehicle import VehicleError
     from sim_bridge.server import SimConfig, SimServer
     from sim_bridge.settings import ParamError
@@ -124,16 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
     stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    old = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            old[sig] = signal.signal(sig, on_signal)
-        except ValueError:          # not the main thread (tests calling main in a thread)
-            pass
+    old = stop_on_signals(stop)
     server.start()
     if not args.quiet:
         print(server.describe(), flush=True)

@@ -1,4 +1,4 @@
-"""The liftoff detector (offboard/liftoff.py): its threshold follows the ground's height noise."""
+"""The liftoff detector (offboard/service/liftoff.py): its threshold follows the ground's height noise."""
 
 from __future__ import annotations
 

@@ -60,7 +60,8 @@ def test_a_killed_up_leaves_no_vehicle_or_web_view_behind(tmp_path):
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         gone = _wait(lambda: not any(_alive(c) for c in children), 20.0)
-        left = [c for c in children if _alive(c)]
+        left = [(c, Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:200],
+                 Path(f"/proc/{c}/status").read_text().split("\nSigCgt")[0][-300:]) for c in children if _alive(c)]
     finally:
         for c in children:
             if _alive(c):
@@ -69,3 +70,28 @@ def test_a_killed_up_leaves_no_vehicle_or_web_view_behind(tmp_path):
             terminate(proc)
     assert gone, f"still running after their parent was killed: {left}"
     assert _wait(lambda: _bindable(web_port) and _bindable(api), 10.0)     # their ports free again
+
+
+def test_repeated_sigterms_end_a_loop_waiting_on_its_event():
+    """A child gets SIGTERM once for each thread of its parent that exits; the handler must set the stop Event
+    without taking the Event's lock in the main thread, which may be inside stop.wait() (gcs/signals.py: with
+    stop.set() in the handler `quadstation sim` deadlocked there, 1 run in 3 after a killed `up`)."""
+    import threading
+
+    from gcs.signals import stop_on_signals
+
+    stop = threading.Event()
+    old = stop_on_signals(stop)
+    try:
+        def burst():
+            for _ in range(20):
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.0005)
+        threading.Thread(target=burst, daemon=True).start()
+        end = time.monotonic() + 5.0
+        while not stop.wait(0.0001) and time.monotonic() < end:
+            pass
+        assert stop.is_set()
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)

@@ -1,4 +1,4 @@
-"""Pause and resume by the plan's clock (offboard/plan_clock.py): the reference stops on the path with its
+"""Pause and resume by the plan's clock (offboard/service/plan_clock.py): the reference stops on the path with its
 velocity ramped to zero, holds, and goes on from the same point; derivatives by the chain rule."""
 
 from __future__ import annotations

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 import threading
 import time
@@ -19,6 +18,7 @@ from dataclasses import dataclass
 
 import zenoh
 
+from gcs.signals import stop_on_signals
 from gcs.telemetry.bus import TelemetrySubscriber
 from gcs.telemetry.schemas import PREFIX, ErrorsMsg, LoopMsg, Payload, StatusMsg, parse_key
 from gcs.telemetry.session import DEFAULT_ENDPOINT, open_session, run_router
@@ -145,13 +145,6 @@ class Monitor:
             s.close()
 
 
-def _stop_on_signals(stop: threading.Event) -> None:
-    if threading.current_thread() is not threading.main_thread():
-        return
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_a: stop.set())
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """``quadstation monitor [--zenoh-connect ENDPOINT ...] [--once] [--duration S] [--interval S]``."""
     ap = argparse.ArgumentParser(prog="quadstation monitor", description="Live table of every vehicle on zenoh.")
@@ -169,7 +162,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     endpoints = args.zenoh_connect or [DEFAULT_ENDPOINT]
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     try:
         session = open_session("peer", connect=endpoints, multicast=args.multicast)
     except ConnectionError as e:
@@ -217,7 +210,7 @@ def router_main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     listen = args.listen or [DEFAULT_ENDPOINT]
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     if args.duration is not None:
         timer = threading.Timer(args.duration, stop.set)
         timer.daemon = True

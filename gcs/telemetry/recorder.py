@@ -266,7 +266,7 @@ def record_main(argv=None) -> int:
     import argparse
     import sys
 
-    from gcs.telemetry.monitor import _stop_on_signals
+    from gcs.signals import stop_on_signals
     from gcs.telemetry.session import DEFAULT_ENDPOINT, open_session
 
     ap = argparse.ArgumentParser(prog="quadstation record",
@@ -298,7 +298,7 @@ def record_main(argv=None) -> int:
         print(f"quadstation record: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     print(f"recording {args.key} to {path} (Ctrl-C stops)", flush=True)
     end = math.inf if args.duration is None else time.monotonic() + args.duration
     try:

@@ -115,7 +115,7 @@ def replay_main(argv=None) -> int:
     import argparse
     import sys
 
-    from gcs.telemetry.monitor import _stop_on_signals
+    from gcs.signals import stop_on_signals
     from gcs.telemetry.session import DEFAULT_ENDPOINT, open_session
 
     ap = argparse.ArgumentParser(prog="quadstation replay",
@@ -142,7 +142,7 @@ def replay_main(argv=None) -> int:
         print(f"quadstation replay: cannot open the zenoh session: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    _stop_on_signals(stop)
+    stop_on_signals(stop)
     print(f"replaying {args.file} at {args.speed:g}x", flush=True)
     try:
         st = replay(session, args.file, speed=args.speed, stop=stop)

@@ -37,7 +37,7 @@ the result, in short:
   0.3 s of the hover test's climb one such period flew it 12 cm to 1.2 m sideways. The filter passes
   27 % of a one-period spike and 16 % of the z chatter's period-to-period alternation, lowers the noise
   gain from sqrt(5) to 0.57 and widens the stable model error G_true / G from 0.06-1.32 to 0.035-2.95
-  (analysis.py); docs/compensator-stability.md, "Timing slips"; benchmarks/liftoff_jitter.py.
+  (analysis.py); docs/compensator-stability.md, "Timing slips"; benchmarks/experiments/liftoff_jitter.py.
 
 Forms: form="sound" (flown): acceleration "velocity", inputs "applied", fb_delay "current", smpc
 "printed", filter_hz 10. form="printed": acceleration "printed" (3.31 / 4.9), inputs "commanded", fb_delay
