@@ -63,10 +63,11 @@ def sim_params(perturbations=(), seed: int = 0) -> dict:
 def run_trial(controller: str, mission: str, *, mode: str = "virtual", duration=None, perturbations=(), seed=0,
               vehicle="rolling-spider", rate=200.0, level="auto", timing=None, telemetry=False, zenoh_connect=None,
               offline=False, measurement_sync=True, name="v1", realtime_priority=None, switch="auto",
-              rms_from=None, service_options=None, say=print) -> dict:
+              rms_from=None, service_options=None, twin=True, say=print) -> dict:
     """One trial (see the module docstring). Returns a JSON-able dict; rms_from (s of mission): also "rms_from",
     the RMS over the mission from then on (e.g. after a liftoff transient); service_options: more ServiceConfig
-    fields (e.g. liftoff_height); timing: an offboard.virtual.Timing for a virtual trial."""
+    fields (e.g. liftoff_height); timing: an offboard.virtual.Timing for a virtual trial; twin=False: a lockstep
+    trial without its virtual twin."""
     from offboard.service import ServiceConfig
 
     if mode not in MODES:
@@ -90,7 +91,7 @@ def run_trial(controller: str, mission: str, *, mode: str = "virtual", duration=
     if counts is not None:
         out["faults"] = counts
     say(f"{controller}: {'ok' if out['completed'] else 'FAILED ' + out['reason']} in {out['wall_s']:.2f} s")
-    if mode == "lockstep":
+    if mode == "lockstep" and twin:
         twin_cfg = ServiceConfig(**{**vars(cfg), "telemetry": False, "lockstep": True})
         w0 = time.perf_counter()
         twin, twin_result, _ = _fly_virtual(twin_cfg, mission, duration, params, seed, None, lambda m: None,

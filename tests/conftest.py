@@ -21,9 +21,16 @@ REALTIME_RERUNS = 2
 
 
 def pytest_collection_modifyitems(config, items):
+    """Realtime tests: rerun on failure (above), and run last, after everything that flies in virtual time (the
+    README's tests/suite.py runs them in a phase of their own, alone on the machine)."""
+    realtime = []
     for item in items:
-        if item.get_closest_marker("realtime") is not None and item.get_closest_marker("flaky") is None:
-            item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=1))
+        if item.get_closest_marker("realtime") is not None:
+            if item.get_closest_marker("flaky") is None:
+                item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=1))
+            realtime.append(item)
+    if realtime:
+        items[:] = [i for i in items if i not in realtime] + realtime
 
 
 @pytest.hookimpl(hookwrapper=True)

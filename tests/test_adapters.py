@@ -358,9 +358,10 @@ def fly_hover(make_sim, level: str, hover_s: float = 3.0, controller: str = "hpc
 # sideways at liftoff in 4 of 13 runs here, some with no missed period, so not only the host's noise; the
 # reruns of the realtime marker let CI pass through it. Holding the compensator at zero until liftoff (as the
 # service does) was tried in this loop and made it worse (3 of 9 never lifted). Cause (2026-12, offline in
-# benchmarks/experiments/liftoff_jitter.py): one late telemetry sample or setpoint in the first 0.3 s of the climb, which
-# the HPC's extrapolation doubles; the flown HPC now filters Gamma(t - tau) at 10 Hz (tests/test_liftoff_slips.py,
-# docs/compensator-stability.md "Timing slips"): 4 of 4 runs passed on a loaded VM where the unfiltered 3 of 3 failed.
+# benchmarks/experiments/liftoff_jitter.py): one late telemetry sample or setpoint in the first 0.3 s of the
+# climb, which the HPC's extrapolation doubles; the flown HPC now filters Gamma(t - tau) at 10 Hz
+# (tests/test_liftoff_slips.py, docs/compensator-stability.md "Timing slips"): 4 of 4 runs passed on a loaded VM
+# where the unfiltered 3 of 3 failed.
 # Not against everything: with the host stealing 12-18 % of the CPU (a fresh-clone CI run here) it still went 48 cm
 # off on all three attempts; stalls that long are beyond the one-period slips the filter answers. The rest was the
 # printed Sign's chatter, which a late period holds (docs/offboard-loop.md, "The flown switch"): flying tanh, as the

@@ -95,10 +95,12 @@ def test_up_flies_a_fleet_on_one_recording_and_one_web_view(tmp_path):
     assert f"stopped: simulated vehicles ({N}), offboard services ({N}), recorder" in log
 
 
-def test_up_refuses_a_bad_fleet_size():
+def test_up_refuses_a_bad_fleet_size(capsys):
+    from offboard.up import main as up_main
+
     for bad in ("0", "17", "two"):
-        out = subprocess.run([*quadstation_command(), "up", "--vehicles", bad], capture_output=True, text=True,
-                             timeout=60)
-        assert out.returncode == 2, out
-        assert "--vehicles" in out.stderr
+        with pytest.raises(SystemExit) as exc:
+            up_main(["--vehicles", bad])
+        assert exc.value.code == 2
+        assert "--vehicles" in capsys.readouterr().err
 

@@ -71,7 +71,8 @@ def test_the_flown_filter_keeps_hpc_on_the_circle_even_uncorrected(kind, seed):
 def test_the_corrections_cost_the_flown_form_nothing(kind):
     """What the service flies by default (tanh(S / 0.05) and the 10 Hz filter, switches.flown_options): with 10 %
     of the periods disturbed it holds the circle as it does undisturbed (0.4 mm), corrected or not (measured
-    0.3-0.6 mm over seeds 1-4, benchmarks/experiments/sync_ab.py), so the service's corrections can stay on for every stack."""
+    0.3-0.6 mm over seeds 1-4, benchmarks/experiments/sync_ab.py), so the service's corrections can stay on for
+    every stack."""
     for corrected in (False, True):
         rms = _fly(kind, corrected, 3)                 # the service's own options: flown_options("hpc-erlsm")
         assert rms is not None and np.all(rms < 0.001), (corrected, rms)

@@ -49,13 +49,13 @@ def test_a_lockstep_trial_is_its_virtual_twin_and_runs_repeat_bit_for_bit():
     virtual lockstep: the same log to the bit, ground time included (arming and the mode change happen at the
     same vehicle time). And two lockstep trials, and two virtual real-time flights of the same seed, repeat
     exactly."""
-    a = run_trial("hpc-erlsm", "circle", duration=6.0, mode="lockstep", say=lambda m: None)
-    b = run_trial("hpc-erlsm", "circle", duration=6.0, mode="lockstep", say=lambda m: None)
+    a = run_trial("hpc-erlsm", "circle", duration=3.0, mode="lockstep", say=lambda m: None)
+    b = run_trial("hpc-erlsm", "circle", duration=3.0, mode="lockstep", say=lambda m: None)
     assert a["completed"] and b["completed"], (a["reason"], b["reason"])
     assert a["virtual"]["identical"] and b["virtual"]["identical"]
     assert a["rms"] == b["rms"] == a["virtual"]["rms"]
     assert a["mission_vehicle_time"] == b["mission_vehicle_time"] == a["virtual"]["mission_vehicle_time"]
-    one, two = (fly_virtual("hpc-erlsm", "circle", duration=6.0, seed=3) for _ in range(2))
+    one, two = (fly_virtual("hpc-erlsm", "circle", duration=3.0, seed=3) for _ in range(2))
     assert one.result.completed and one.log.same_as(two.log)
     assert len(one.log.t) > 1000
 

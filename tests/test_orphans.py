@@ -72,26 +72,38 @@ def test_a_killed_up_leaves_no_vehicle_or_web_view_behind(tmp_path):
     assert _wait(lambda: _bindable(web_port) and _bindable(api), 10.0)     # their ports free again
 
 
+STOP_LOOP = """
+import signal, threading, time
+from gcs.signals import stop_on_signals
+stop = threading.Event()
+stop_on_signals(stop)
+print("ready", flush=True)
+n = 0
+while not stop.wait(0):
+    n += 1
+signal.signal(signal.SIGTERM, signal.SIG_IGN)      # the rest of the burst
+print("stopped", flush=True)
+time.sleep(0.2)
+"""
+
+
 def test_repeated_sigterms_end_a_loop_waiting_on_its_event():
     """A child gets SIGTERM once for each thread of its parent that exits; the handler must set the stop Event
     without taking the Event's lock in the main thread, which may be inside stop.wait() (gcs/signals.py: with
-    stop.set() in the handler `quadstation sim` deadlocked there, 1 run in 3 after a killed `up`)."""
-    import threading
+    stop.set() in the handler `quadstation sim` deadlocked there, 1 run in 3 after a killed `up`). A process
+    polling its Event in a tight loop (stop.wait(0) takes the Event's lock each time) gets 20 SIGTERMs in a burst,
+    and stops: with the handler calling stop.set() it hung in 5 of 6 runs."""
+    import sys
 
-    from gcs.signals import stop_on_signals
-
-    stop = threading.Event()
-    old = stop_on_signals(stop)
+    proc = subprocess.Popen([sys.executable, "-c", STOP_LOOP], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
     try:
-        def burst():
-            for _ in range(20):
-                os.kill(os.getpid(), signal.SIGTERM)
-                time.sleep(0.0005)
-        threading.Thread(target=burst, daemon=True).start()
-        end = time.monotonic() + 5.0
-        while not stop.wait(0.0001) and time.monotonic() < end:
-            pass
-        assert stop.is_set()
+        assert proc.stdout.readline().strip() == "ready"
+        for _ in range(20):
+            proc.send_signal(signal.SIGTERM)
+            time.sleep(0.0005)
+        out, _ = proc.communicate(timeout=10)
     finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0 and out.strip() == "stopped", (proc.returncode, out)

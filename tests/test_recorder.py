@@ -257,8 +257,8 @@ def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
     path = tmp_path / "trial.mcap"
     try:
         rec = McapRecorder(rec_session, path)
-        out = run_trial("hpc-erlsm", "circle", duration=6.0, mode="lockstep", telemetry=True, zenoh_connect=endpoint,
-                        name="rep1", say=lambda m: None)
+        out = run_trial("hpc-erlsm", "circle", duration=6.0, mode="lockstep", twin=False, telemetry=True,
+                        zenoh_connect=endpoint, name="rep1", say=lambda m: None)
         time.sleep(1.0)
         rec.close()
     finally:

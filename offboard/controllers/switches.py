@@ -7,10 +7,10 @@ The thesis's simulations have exact periods and keep the printed Sign (the repro
 The service, flying over MAVLink in real time, flies tanh(S / 0.05) on the Ch. 3 and 4 stacks by default: there the
 Sign chatters at full torque every period, and a late period holds that torque for two or more. With 5 % of the
 loop's periods late by ~8 ms, 8 of 10 ERLSM take-offs end more than 10 cm sideways, tanh none
-(benchmarks/experiments/liftoff_jitter.py; docs/offboard-loop.md, "The flown switch"). The others keep their printed law: the
-super-twisting stacks' k1 |S|^(1/2) sign(S) + k2 int sign(S) (6.13) is continuous already, and the Ch. 5 stacks
-(gains for the 1.83 kg quad, off-design on the Rolling Spider) fly the circle worse with tanh(S / 0.05) (offline
-z 0.27 m against 1.1 mm for flsmc-tde).
+(benchmarks/experiments/liftoff_jitter.py; docs/offboard-loop.md, "The flown switch"). The others keep their
+printed law: the super-twisting stacks' k1 |S|^(1/2) sign(S) + k2 int sign(S) (6.13) is continuous already,
+and the Ch. 5 stacks (gains for the 1.83 kg quad, off-design on the Rolling Spider) fly the circle worse with
+tanh(S / 0.05) (offline z 0.27 m against 1.1 mm for flsmc-tde).
 
 No numba here: the command line reads the choices without loading the kernels.
 """
