@@ -47,14 +47,20 @@ def test_every_stack_flies_the_circle_through_the_service(stack):
 def test_a_lockstep_trial_is_its_virtual_twin_and_runs_repeat_bit_for_bit():
     """`quadstation trial --lockstep` over UDP against `quadstation sim --lockstep`, beside the same flight in
     virtual lockstep: the same log to the bit, ground time included (arming and the mode change happen at the
-    same vehicle time). And two lockstep trials, and two virtual real-time flights of the same seed, repeat
+    same vehicle time). And a second lockstep trial, and two virtual real-time flights of the same seed, repeat
     exactly."""
+    from offboard.service import ServiceConfig
+    from offboard.trial import _fly_over_udp, sim_params
+
     a = run_trial("hpc-erlsm", "circle", duration=3.0, mode="lockstep", say=lambda m: None)
-    b = run_trial("hpc-erlsm", "circle", duration=3.0, mode="lockstep", say=lambda m: None)
-    assert a["completed"] and b["completed"], (a["reason"], b["reason"])
-    assert a["virtual"]["identical"] and b["virtual"]["identical"]
-    assert a["rms"] == b["rms"] == a["virtual"]["rms"]
-    assert a["mission_vehicle_time"] == b["mission_vehicle_time"] == a["virtual"]["mission_vehicle_time"]
+    assert a["completed"], a["reason"]
+    assert a["virtual"]["identical"] and a["rms"] == a["virtual"]["rms"]
+    assert a["mission_vehicle_time"] == a["virtual"]["mission_vehicle_time"]
+    cfg = ServiceConfig(controller="hpc-erlsm", lockstep=True, telemetry=False, keep_log=True)
+    first, _ = _fly_over_udp(cfg, "circle", 3.0, sim_params(), 0, lambda m: None)
+    second, _ = _fly_over_udp(ServiceConfig(**{**vars(cfg)}), "circle", 3.0, sim_params(), 0, lambda m: None)
+    assert first.log.same_as(second.log) and len(first.log.t) > 1000
+    assert first.plan_vehicle_time == second.plan_vehicle_time == a["mission_vehicle_time"]
     one, two = (fly_virtual("hpc-erlsm", "circle", duration=3.0, seed=3) for _ in range(2))
     assert one.result.completed and one.log.same_as(two.log)
     assert len(one.log.t) > 1000
