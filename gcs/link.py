@@ -46,7 +46,9 @@ from gcs.clock import WALL  # noqa: E402
 from gcs.realtime import RealtimeResult, check_priority, request_realtime  # noqa: E402
 
 M = mavlink2
-URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcp://HOST:PORT", "serial:///dev/DEVICE:BAUD")
+URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcp://HOST:PORT", "serial:///dev/DEVICE:BAUD",
+             "udpin:HOST:PORT", "udpout:HOST:PORT", "tcp:HOST:PORT", "/dev/DEVICE[,BAUD]")
+SERIAL_BAUD = 57600          # a device path without a baud rate (MAVProxy's default)
 HEALTH_PERIOD = 0.1          # s between link-health checks
 MAX_READ = 65535
 EXPECT_QUEUE = 10000         # messages buffered per expectation before the oldest are dropped
@@ -68,19 +70,35 @@ _HOSTPORT = re.compile(r"^(?P<host>[^:/]*|\[[0-9a-fA-F:]+\]):(?P<port>\d+)$")
 
 
 def parse_url(url: str) -> Url:
-    """Parse a connection URL; ValueError naming the accepted forms."""
+    """Parse a connection URL in MAVSDK's form (udpin://HOST:PORT, udpout://, tcp:// or tcpout://, udp:// = udpin,
+    serial:///dev/DEV:BAUD) or pymavlink's and MAVProxy's (udpin:HOST:PORT, udpout:, udp: = udpin, tcp:HOST:PORT,
+    /dev/DEV or /dev/DEV,BAUD); ValueError naming the accepted forms."""
     def bad(why: str) -> ValueError:
         return ValueError(f"bad connection URL {url!r}: {why}; accepted forms: {', '.join(URL_FORMS)}")
 
-    if not isinstance(url, str) or "://" not in url:
-        raise bad("no scheme")
-    scheme, rest = url.split("://", 1)
-    scheme = scheme.lower()
+    if not isinstance(url, str) or not url.strip():
+        raise bad("empty")
+    url = url.strip()
+    if url.startswith("/"):                              # pymavlink: a serial device, optionally ",BAUD"
+        dev, sep, baud = url.partition(",")
+        if sep and not (baud.isdigit() and int(baud) > 0):
+            raise bad(f"baud rate {baud!r} is not a positive integer")
+        return Url("serial", dev, int(baud) if sep else SERIAL_BAUD)
+    if "://" in url:
+        scheme, rest = url.split("://", 1)
+    else:                                                # pymavlink: SCHEME:HOST:PORT
+        scheme, sep, rest = url.partition(":")
+        if not sep or scheme.lower() not in ("udpin", "udpout", "udp", "tcp", "tcpin"):
+            raise bad("no scheme")
+    scheme = {"udp": "udpin", "tcpout": "tcp"}.get(scheme.lower(), scheme.lower())
     if scheme == "serial":
         dev, sep, baud = rest.rpartition(":")
         if not sep or not dev.startswith("/") or not baud.isdigit() or int(baud) <= 0:
             raise bad("serial needs an absolute device path and a baud rate")
         return Url("serial", dev, int(baud))
+    if scheme in ("tcpin", "tcpserver"):
+        raise bad("listening for a TCP connection is not supported: connect to the autopilot's TCP port "
+                  "(tcp:HOST:PORT)")
     if scheme not in ("udpin", "udpout", "tcp"):
         raise bad(f"unknown scheme {scheme!r}")
     m = _HOSTPORT.match(rest)

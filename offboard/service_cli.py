@@ -178,8 +178,10 @@ def offboard_main(argv) -> int:
                     "off in offboard, fly the mission, land, disarm. Without --mission, serve zenoh commands "
                     "(arm, takeoff, mission, controller, perturbation, land) until stopped.")
     ap.add_argument("--connect", default="udpin://127.0.0.1:14540", metavar="URL",
-                    help="udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT or serial:///dev/DEV:BAUD "
-                         "(default udpin://127.0.0.1:14540, where PX4 SITL and quadstation sim send)")
+                    help="MAVSDK's udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT, serial:///dev/DEV:BAUD, or "
+                         "pymavlink's and MAVProxy's udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT (ArduPilot "
+                         "SITL: tcp:127.0.0.1:5760), /dev/DEV,BAUD (default udpin://127.0.0.1:14540, where PX4 SITL "
+                         "and quadstation sim send)")
     ap.add_argument("--mission", default=None, metavar="NAME|FILE",
                     help="hover, circle, figure8, ch6, a bundled mission (square) or a .json/.yaml/.toml/.plan file")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="fly only the first S s of the mission")

@@ -158,9 +158,10 @@ def test_udpin_sends_nothing_before_a_peer_is_heard():
         assert link.counters.heartbeats_sent == 0 and link.counters.tx_failed >= 2
 
 
-@pytest.mark.parametrize("url", ["", "127.0.0.1:14540", "udp://127.0.0.1:14540", "udpin://127.0.0.1",
+@pytest.mark.parametrize("url", ["", "127.0.0.1:14540", "udpin://127.0.0.1", "bogus:127.0.0.1:14540",
                                  "udpin://127.0.0.1:99999", "tcp://host:0", "serial://ttyUSB0:57600",
-                                 "serial:///dev/ttyUSB0", "serial:///dev/ttyUSB0:fast", "udpout://a:b:c"])
+                                 "serial:///dev/ttyUSB0", "serial:///dev/ttyUSB0:fast", "udpout://a:b:c",
+                                 "tcp:127.0.0.1", "/dev/ttyACM0,fast", "tcpin:0.0.0.0:5760", "udpin:127.0.0.1:99999"])
 def test_bad_urls_name_the_accepted_forms(url):
     with pytest.raises(ValueError, match="accepted forms: udpin://HOST:PORT, udpout://HOST:PORT, tcp://HOST:PORT"):
         connect(url)
@@ -172,6 +173,17 @@ def test_good_urls_parse():
     assert parse_url("tcp://localhost:5760").scheme == "tcp"
     u = parse_url("serial:///dev/ttyUSB0:57600")
     assert (u.scheme, u.host, u.port) == ("serial", "/dev/ttyUSB0", 57600)
+    # the forms pymavlink and MAVProxy users type, beside MAVSDK's
+    for text, want in (("tcp:127.0.0.1:5760", ("tcp", "127.0.0.1", 5760)),
+                       ("udpin:0.0.0.0:14550", ("udpin", "0.0.0.0", 14550)),
+                       ("udpout:127.0.0.1:14551", ("udpout", "127.0.0.1", 14551)),
+                       ("udp:127.0.0.1:14550", ("udpin", "127.0.0.1", 14550)),
+                       ("udp://:14540", ("udpin", "0.0.0.0", 14540)),
+                       ("tcpout://127.0.0.1:5760", ("tcp", "127.0.0.1", 5760)),
+                       ("/dev/ttyACM0,57600", ("serial", "/dev/ttyACM0", 57600)),
+                       ("/dev/ttyUSB0", ("serial", "/dev/ttyUSB0", 57600))):
+        u = parse_url(text)
+        assert (u.scheme, u.host, u.port) == want, text
 
 
 def test_several_vehicles_on_one_udpin_port():
