@@ -186,7 +186,8 @@ def offboard_main(argv) -> int:
                     help="hover, circle, figure8, ch6, a bundled mission (square) or a .json/.yaml/.toml/.plan file")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="fly only the first S s of the mission")
     ap.add_argument("--ready-timeout", type=float, default=120.0, metavar="S",
-                    help="how long to wait for the vehicle to be ready to arm (default 120)")
+                    help="how long to wait for the vehicle's state streams and then for it to be ready to arm "
+                         "(default 120; ArduPilot's EKF takes ~30-45 s after boot to send a position)")
     ap.add_argument("--sysid", type=int, default=None, help="the vehicle's system id (default: the first heard)")
     ap.add_argument("--vehicle-timeout", type=float, default=10.0, metavar="S",
                     help="how long to wait for the vehicle's first HEARTBEAT (default 10)")
@@ -215,6 +216,7 @@ def offboard_main(argv) -> int:
                             level=args.level, name=args.name, sysid=args.sysid, lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
+                            ready_timeout=args.ready_timeout,
                             realtime_priority=args.realtime_priority, switch=args.switch,
                             ground_compensator=args.ground_compensator)
         svc = OffboardService(cfg, on_event=_printer(args.quiet))

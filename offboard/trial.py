@@ -118,11 +118,15 @@ def _summary(controller, svc, result, wall_s, rms_from) -> dict:
 
 
 def _fly_virtual(cfg, mission, duration, params, seed, timing, say, lockstep=False):
+    from offboard.service import ConfigError
     from offboard.service.flight import fly_mission
     from offboard.virtual import VirtualWorld
 
-    world = VirtualWorld(vehicle=cfg.vehicle, timing=timing, params=params, seed=seed, rate=cfg.rate,
-                         lockstep=lockstep)
+    try:
+        world = VirtualWorld(vehicle=cfg.vehicle, timing=timing, params=params, seed=seed, rate=cfg.rate,
+                             lockstep=lockstep)
+    except ValueError as exc:               # the vehicle's own refusal of a parameter (sim_bridge.settings)
+        raise ConfigError(f"the simulated vehicle refused its parameters: {exc}") from None
     try:
         svc = world.service(cfg, on_event=lambda lv, m: say(f"[{lv}] {m}") if lv != "info" else None)
         result = fly_mission(svc, mission, duration=duration, say=lambda m: None)

@@ -183,18 +183,24 @@ class VirtualWorld:
                     timeout=cfg.link_timeout, on_event=on_event)
         self.service_link = link
         self.clock.call_every(HEALTH_PERIOD, link.housekeeping, first=0.0)
+        for fn in self._rx_filters:
+            link.add_rx_filter(fn)
         return link
 
     def _make_loop(self, rate, step, **kw):
         return VirtualLoop(self.clock, rate, step, lateness=lambda k: self._late(self.timing.loop_late, "loop_late")
                            + self._slip("loop", k), **kw)
 
-    def service(self, config: ServiceConfig | None = None, *, start: bool = True, **kw) -> OffboardService:
-        """An OffboardService on this world's clock and link (config.lockstep follows the world), started."""
+    def service(self, config: ServiceConfig | None = None, *, start: bool = True, rx_filters=(),
+                **kw) -> OffboardService:
+        """An OffboardService on this world's clock and link (config.lockstep follows the world), started.
+        rx_filters: gcs.link receive filters on the service's link from its first datagram (fn(msg) -> False
+        drops it: a vehicle that has not sent something yet, a lossy radio)."""
         config = config or ServiceConfig()
         config.lockstep = self.lockstep
         config.connect = "virtual"
         self._config = config
+        self._rx_filters = tuple(rx_filters)
         svc = OffboardService(config, clock=self.clock, link_factory=self._open_link, loop_factory=self._make_loop,
                               **kw)
         self.services.append(svc)

@@ -19,7 +19,7 @@ import pytest
 
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
-from offboard.service import ConfigError, OffboardService, PeriodLog, ServiceConfig
+from offboard.service import ConfigError, OffboardService, PeriodLog, ServiceConfig, ServiceError
 from offboard.service.flight import fly_mission
 from offboard.service_cli import offboard_main, trial_main
 from offboard.virtual import VirtualWorld, fly_virtual
@@ -291,6 +291,35 @@ def test_killing_the_vehicle_link_is_reported_and_fails_safe(tmp_path):
     assert not svc.link_ok and any(m.startswith("link lost") and "own failsafe" in m for m in texts), texts
     assert "state stale" in svc.failsafe
     assert lost_after < 4.0
+
+
+def test_a_position_estimate_that_comes_late_is_waited_for_then_flown():
+    """A vehicle that sends no LOCAL_POSITION_NED for its first 40 s (ArduPilot until its EKF has an origin): the
+    service waits within --ready-timeout, says what it waits for, and then flies (virtual time). Without enough
+    time it fails naming the missing stream."""
+    world = VirtualWorld()
+    events: list = []
+
+    def late_position(msg) -> bool:
+        return msg.get_type() != "LOCAL_POSITION_NED" or world.clock.now() >= 40.0
+
+    try:
+        svc = world.service(ServiceConfig(controller="erlsm", telemetry=False, ready_timeout=120.0),
+                            rx_filters=[late_position], on_event=lambda lv, m: events.append(m))
+        r = fly_mission(svc, "hover", duration=3.0, say=lambda m: None)
+    finally:
+        world.close()
+    assert r.completed, r.reason
+    assert any(m.startswith("waiting for LOCAL_POSITION_NED from the vehicle") for m in events), events
+    assert world.clock.now() > 40.0
+    short = VirtualWorld()
+    try:
+        svc = short.service(ServiceConfig(controller="erlsm", telemetry=False, ready_timeout=10.0), start=False,
+                            rx_filters=[lambda m: m.get_type() != "LOCAL_POSITION_NED"])
+        with pytest.raises(ServiceError, match="sent no LOCAL_POSITION_NED within 10 s"):
+            svc.start()
+    finally:
+        short.close()
 
 
 def test_stopping_the_service_makes_the_vehicle_fail_safe():

@@ -222,6 +222,7 @@ def load_vehicle(path_or_name: str | Path) -> Vehicle:
 BUILTIN_FILES = {
     "rolling-spider": "rolling_spider.toml",
     "quad-1.83kg": "quad_1p83kg.toml",
+    "arducopter-sitl": "arducopter_sitl.toml",
 }
 
 

@@ -25,6 +25,7 @@ from offboard.service.plan_clock import PausedPlan
 from offboard.types import State
 
 ACTION_TIMEOUT = 2.0         # s for the loop to take a queued action
+AUTOPILOT_TAKEOFF_TIMEOUT = 30.0   # s for an autopilot's own take-off to reach 90 % of its altitude
 
 
 class Actions:
@@ -63,6 +64,11 @@ class Actions:
                 if clock.wait_for(lambda: self.armed, 2.0):
                     self.phase = "armed"
                     self.event("armed")
+                    if self.link.latest(self.sysid, "HOME_POSITION") is None:
+                        try:                                  # ArduPilot sets its home at arming
+                            self.mav.home_position(timeout=0.5)
+                        except (CommandError, CommandTimeout):
+                            pass
                     return True, "armed"
                 last = "the vehicle accepted arming but does not report armed"
             except CommandError as exc:
@@ -166,10 +172,58 @@ class Actions:
         src = [s for s in self.assembler.sources.values() if s is not None]
         return max(s.vehicle_time for s in src) if src else math.nan
 
+    def _takes_off_itself(self) -> bool:
+        """An autopilot whose guided mode flies no position target while landed: ArduCopter in GUIDED waits for a
+        MAV_CMD_NAV_TAKEOFF (its mode_guided); our position level must take off through it first."""
+        return self.autopilot is not None and self.autopilot.kind == "ardupilot" and self.level == "position"
+
+    def _autopilot_takeoff(self, alt: float) -> tuple[bool, str]:
+        """Take off with the autopilot's own NAV_TAKEOFF to `alt` m above the takeoff point, holding that point
+        meanwhile (the position target the autopilot climbs to anyway), and wait until it is 90 % up."""
+        ok, why = self._ensure_offboard()
+        if not ok:
+            return False, why
+        p = self.control_period
+        err: list = []
+
+        def hold_the_target(t, st):
+            if st is None:
+                err.append("no state from the vehicle")
+                return
+            origin = p.origin if p.origin is not None else st.X[3:6]
+            p.plan = FlightPlan.hold(t, np.array([origin[0], origin[1], origin[2] - alt]), float(st.X[2]))
+            p.phase = "autopilot-takeoff"      # the period sends nothing while the autopilot climbs
+            p.ground_start = False
+
+        if not self._apply(hold_the_target) or err:
+            return False, err[0] if err else "the offboard loop did not take the takeoff hold"
+        try:
+            self.mav.long(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, float(alt),
+                          timeout=1.0, retries=2)
+        except (CommandError, CommandTimeout) as exc:
+            self.phase = "armed"
+            return False, f"the vehicle refused NAV_TAKEOFF to {alt:g} m: {exc}"
+
+        def up() -> bool:
+            st = self.last_state
+            return st is not None and p.origin is not None and float(p.origin[2] - st.X[5]) >= 0.9 * alt
+
+        reached = self.clock.wait_for(lambda: up() or bool(self.failsafe), AUTOPILOT_TAKEOFF_TIMEOUT)
+        p.phase = "hover"                      # from here we stream the hold target the autopilot climbed to
+        if not reached or self.failsafe:
+            return False, (f"failsafe: {self.failsafe}" if self.failsafe else
+                           f"the autopilot's take-off did not reach {0.9 * alt:.2f} m in "
+                           f"{AUTOPILOT_TAKEOFF_TIMEOUT:g} s")
+        self.event(f"took off to {alt:g} m with the autopilot's NAV_TAKEOFF ({self.autopilot.offboard_name} flies "
+                   "no position target while landed)")
+        return True, f"took off to {alt:g} m"
+
     def takeoff(self, altitude: float | None = None) -> tuple[bool, str]:
         alt = float(self.config.takeoff_altitude if altitude is None else altitude)
         if self.airborne:
             return False, "already in the air"
+        if self._takes_off_itself():
+            return self._autopilot_takeoff(alt)
         ok, why = self._start_plan(lambda t, st: FlightPlan.takeoff(t, st.X[3:6], alt, float(st.X[2])), "takeoff",
                                    reset=True)
         if ok:
@@ -182,6 +236,13 @@ class Actions:
         except ConfigError as exc:
             return False, str(exc)
         airborne = self.airborne
+        if not airborne and self._takes_off_itself():
+            if not self.armed:
+                return False, "not armed: arm first"
+            ok, why = self._autopilot_takeoff(float(self.config.takeoff_altitude))
+            if not ok:
+                return False, why
+            airborne = True
         origin = self.origin if self.origin is not None else (
             self.last_state.X[3:6].copy() if self.last_state is not None else np.zeros(3))
 

@@ -44,6 +44,7 @@ class ServiceConfig:
     end_hold: float = 1.0                  # s held at a mission's last point
     switch_blend: float = 0.25             # s over which a new controller takes over from the old one
     vehicle_timeout: float = 10.0          # s to hear the vehicle's first HEARTBEAT
+    ready_timeout: float = 120.0           # s for its state streams (ArduPilot's EKF needs ~30 s for a position)
     switch: str = "auto"                   # the sliding laws' switching function (switches.flown_switch): auto =
                                            # tanh(S / 0.05) on the Ch. 3 / 4 stacks, the printed law on the others
     controller_options: dict = field(default_factory=dict)   # builder overrides; a "switch" here wins
@@ -92,6 +93,10 @@ class ServiceConfig:
                               f"(got {self.liftoff_height!r})")
         if not (math.isfinite(self.switch_blend) and self.switch_blend >= 0):
             raise ConfigError("switch_blend must be >= 0 s")
+        for name in ("vehicle_timeout", "ready_timeout"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be a positive number of seconds (got {v!r})")
 
 
 def load_mission(name_or_file: str | Path | Reference) -> Reference:

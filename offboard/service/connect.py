@@ -118,3 +118,41 @@ def request_streams(svc) -> None:
             svc.mav.long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, mid, -1, timeout=0.3, retries=0)
         except (CommandError, CommandTimeout):
             pass             # a stream the vehicle keeps sending is parsed and ignored: slower, not wrong
+
+
+STREAM_NOTE_PERIOD = 5.0     # s between two "still waiting for ..." events
+STREAM_REQUEST_PERIOD = 10.0  # s between two requests for the streams while none arrives
+
+
+def missing_streams(svc) -> list[str]:
+    """The state sources the loop has not heard yet ('attitude', 'position')."""
+    return [name for name, sample in svc.assembler.sources.items() if sample is None]
+
+
+def wait_for_streams(svc, timeout: float) -> None:
+    """Wait (on the service's clock) until the vehicle has sent both state sources, up to `timeout` s, saying every
+    STREAM_NOTE_PERIOD s what is still missing and asking for the streams again every STREAM_REQUEST_PERIOD s.
+    ArduPilot sends LOCAL_POSITION_NED only once its EKF has an origin (about 30-45 s after boot); a PX4 without a
+    position estimate sends none either. ServiceError naming what never came."""
+    clock = svc.clock
+    t0 = clock.now()
+    next_note, next_request = t0 + STREAM_NOTE_PERIOD, t0 + STREAM_REQUEST_PERIOD
+    kinds = {"attitude": "ATTITUDE", "position": "LOCAL_POSITION_NED"}
+    while not svc.assembler.ready():
+        now = clock.now()
+        if now - t0 >= timeout:
+            missing = ", ".join(kinds[m] for m in missing_streams(svc))
+            raise ServiceError(f"the vehicle sent no {missing} within {timeout:g} s (asked for it at "
+                               f"{svc.config.rate:g} Hz); the offboard loop needs ATTITUDE and LOCAL_POSITION_NED "
+                               "(or ODOMETRY): has its estimator a position (GPS fix, EKF origin)?")
+        if now >= next_note:
+            missing = " and ".join(kinds[m] for m in missing_streams(svc))
+            why = (" (ArduPilot sends it once its EKF has an origin: a GPS fix and about 30 s after boot)"
+                   if svc.autopilot is not None and svc.autopilot.kind == "ardupilot" and "position" in
+                   missing_streams(svc) else "")
+            svc.event(f"waiting for {missing} from the vehicle ({now - t0:.0f} s){why}", "warning")
+            next_note = now + STREAM_NOTE_PERIOD
+        if now >= next_request:
+            request_streams(svc)
+            next_request = now + STREAM_REQUEST_PERIOD
+        clock.wait_for(lambda: svc.assembler.ready(), min(1.0, max(0.0, timeout - (now - t0))))

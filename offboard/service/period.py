@@ -38,6 +38,9 @@ REPORT_MATCH_S = 0.0005      # s: a report belongs to the measurement of the sam
 CLOCK_RESET_S = 1.0          # s: a vehicle clock that went back this far restarted (the measurement is new)
 CONTROLS_MATCH = 2e-6        # controls equal after the float32 round trip through MAVLink
 FLYING = ("takeoff", "hover", "mission")
+# the autopilot flies its own take-off (ArduCopter's NAV_TAKEOFF): we send no setpoint, since a GUIDED position
+# target that arrives while it is still landed replaces the take-off and the vehicle stays down (mode_guided.cpp)
+AUTOPILOT_FLIES = ("autopilot-takeoff",)
 
 
 @dataclass
@@ -162,7 +165,8 @@ class ControlPeriod:
         self.pending: deque = deque()          # actions (t, state) queued from any thread, run at a period's start
         self.switch: Switch | None = None
         self.plan: FlightPlan | None = None
-        self.phase = "connecting"              # connecting | ground | armed | takeoff | hover | mission | landing
+        # connecting | ground | armed | takeoff | autopilot-takeoff | hover | mission | landing
+        self.phase = "connecting"
         self.failsafe = ""
         self.origin: np.ndarray | None = None  # the takeoff point (set at arming)
         self.paused = None                     # the PausedPlan while a mission is paused
@@ -211,9 +215,15 @@ class ControlPeriod:
             plan = None                       # on the ground: hold the measured position (below)
         ref = plan.sample(t) if plan is not None else (
             FlightPlan.hold(t, st.X[3:6], float(st.X[2])).sample(t) if st is not None else None)
+        if flying and not raised and not stale and st is not None and ref is not None:
+            v_track = self.watchdog.check_track(t, st.X[3:6], ref.pos)
+            if v_track.action == "failsafe":
+                raised = self._fail_safe(v_track.reason)
         cmd, repeat = None, False
         adapter = self.adapter
-        if stale or ref is None:
+        if self.phase in AUTOPILOT_FLIES and not self.failsafe:
+            msgs = []
+        elif stale or ref is None:
             msgs = adapter.hold(st, "state stale")[0]
         elif self.failsafe:
             msgs = adapter.hold(st, f"failsafe: {self.failsafe}")[0]

@@ -42,7 +42,7 @@ from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.service.actions import Actions
 from offboard.service.clocks import LockstepClock, VirtualLoop
 from offboard.service.config import AIRBORNE_HEIGHT, ConfigError, ServiceConfig, ServiceError
-from offboard.service.connect import identify, make_adapter, reports_applied, request_streams
+from offboard.service.connect import identify, make_adapter, reports_applied, request_streams, wait_for_streams
 from offboard.service.flight_plan import FlightPlan
 from offboard.service.loop import FixedRateLoop, LoopTick
 from offboard.service.period import ControlPeriod, Measurement
@@ -53,6 +53,7 @@ from offboard.types import State
 
 log = logging.getLogger("quadstation.offboard")
 
+DEFAULT_VEHICLE = "rolling-spider"
 PHASE_CHECK = 200            # periods between checks of the loop's phase against the vehicle's telemetry
 PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
 LOCKSTEP_START = 5.0         # s for a lockstep vehicle to answer the first setpoint with ODOMETRY
@@ -158,9 +159,11 @@ class OffboardService(Actions):
         return ctrl
 
     def event(self, message: str, level: str = "info") -> None:
+        """An event: kept (self.events), on zenoh's events topic, and to on_event, else to the logger (a command line
+        prints its on_event: through both, each line came twice)."""
         self.events.append((self.t, level, message))
-        getattr(log, "warning" if level == "warning" else level if level in ("info", "error", "debug") else "info")(
-            message)
+        if self.on_event is None:
+            getattr(log, level if level in ("warning", "info", "error", "debug") else "info")(message)
         if self.on_event is not None:
             try:
                 self.on_event(level, message)
@@ -196,6 +199,11 @@ class OffboardService(Actions):
         if self.publisher is not None:            # the raw traffic for recorders, from the first frame
             self.link.add_tap(self.publisher.tap)
         identify(self)
+        if self.autopilot.kind != "sim" and self.vehicle.name == DEFAULT_VEHICLE:
+            self.event(f"the controller models the built-in {self.vehicle.name} ({self.vehicle.mass:g} kg, the "
+                       f"thesis's Table 3.1) and this is a {self.autopilot.kind} vehicle: give its own description "
+                       "with --vehicle FILE (mass, inertia, rotor constants; `quadstation vehicles rolling-spider` "
+                       "prints the format)", "warning")
         self.adapter = make_adapter(self)
         self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
                    f"{self.controller_name} ({self.controller_options(self.controller_name)['switch']} switch) at "
@@ -221,9 +229,7 @@ class OffboardService(Actions):
                                    "`quadstation sim --lockstep`?)")
             self.phase = "ground"
             return
-        if not self.clock.wait_for(lambda: self.assembler.ready(), 5.0):
-            raise ServiceError("the vehicle sends no ATTITUDE and LOCAL_POSITION_NED / ODOMETRY (asked for them "
-                               f"at {cfg.rate:g} Hz); the offboard loop needs both")
+        wait_for_streams(self, cfg.ready_timeout)
         self.phase = "ground"
         self._start_loop()
 

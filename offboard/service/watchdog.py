@@ -12,7 +12,13 @@ Rules (docs/offboard-service.md, "Watchdogs"):
   a break while the position error is above saturation_error -> failsafe. Saturation alone is a normal part of
   flying a sliding-mode law (the Ch. 4 and Ch. 5 stacks sit on a rotor limit for seconds while tracking to
   millimetres); saturated and off the path means the inputs cannot hold the vehicle any more;
-- the measured position outside the geofence box -> failsafe (the box is around the takeoff point).
+- the measured position outside the geofence box -> failsafe (the box is around the takeoff point);
+- off the path: the position error above track_error for track_time seconds -> failsafe (a flight that left its
+  path is not a flight of the mission: the thesis sine flies ERLSM up to 1.9 m and SMC 4.1 m off the circle, both
+  still controlled; a stack that diverged under noise flew 19.5 m RMS and was reported "ok" before 2026-12-21);
+- no liftoff: the reference is more than LIFTOFF_HEIGHT above the takeoff point and the vehicle is not, for
+  liftoff_timeout seconds -> failsafe (ArduCopter ignores GUIDED position targets while landed: the mission was
+  "completed" with the vehicle on the ground).
 A failsafe latches: the service stops flying its controller until an operator acts (docs).
 """
 
@@ -34,9 +40,13 @@ class WatchdogConfig:
     fence_xy: float = 50.0                # m: |x - x0|, |y - y0| allowed
     fence_up: float = 20.0                # m above the takeoff point
     fence_down: float = 1.0               # m below it (ground noise, sloped ground)
+    track_error: float = 5.0              # m of position error ...
+    track_time: float = 3.0               # ... for this long: off the path
+    liftoff_timeout: float = 5.0          # s the reference may be up while the vehicle is still on the ground
 
     def __post_init__(self):
-        for name in ("failsafe_after", "saturation_limit", "saturation_error", "fence_xy", "fence_up", "fence_down"):
+        for name in ("failsafe_after", "saturation_limit", "saturation_error", "fence_xy", "fence_up", "fence_down",
+                     "track_error", "track_time", "liftoff_timeout"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"watchdog {name} must be a positive number (got {v!r})")
@@ -53,6 +63,7 @@ class Verdict:
 
 
 FLY = Verdict("fly")
+LIFTOFF_HEIGHT = 0.15      # m above the takeoff point: in the air (the service's AIRBORNE_HEIGHT)
 
 
 class Geofence:
@@ -100,7 +111,9 @@ class Watchdog:
         self.stale_since: float | None = None
         self.nonfinite_run = 0
         self.saturated_since: float | None = None
-        self.counts = {"stale": 0, "nonfinite": 0, "saturated": 0}
+        self.off_path_since: float | None = None
+        self.grounded_since: float | None = None
+        self.counts = {"stale": 0, "nonfinite": 0, "saturated": 0, "off_path": 0, "grounded": 0}
 
     def set_origin(self, origin) -> None:
         c = self.config
@@ -121,6 +134,36 @@ class Watchdog:
             why = self.fence.violation(state.X[3:6])
             if why:
                 return Verdict("failsafe", f"geofence: {why}")
+        return FLY
+
+    def check_track(self, now: float, position, reference) -> Verdict:
+        """Whether the vehicle flies its plan at all: off the path for track_time, or still on the ground
+        liftoff_timeout after the reference left it (see the module doc). position, reference: NED m."""
+        c = self.config
+        err = float(np.linalg.norm(np.asarray(position, float) - np.asarray(reference, float)))
+        if not err <= c.track_error:               # NaN counts as off
+            self.counts["off_path"] += 1
+            if self.off_path_since is None:
+                self.off_path_since = now
+            if now - self.off_path_since >= c.track_time:
+                return Verdict("failsafe", f"off the path: {err:.2f} m from the reference for "
+                                           f"{now - self.off_path_since:.1f} s (bound {c.track_error:g} m)")
+        else:
+            self.off_path_since = None
+        if self.fence is not None:
+            up_ref = float(self.fence.origin[2] - reference[2])
+            up = float(self.fence.origin[2] - position[2])
+            if up_ref > LIFTOFF_HEIGHT and not up > LIFTOFF_HEIGHT:
+                self.counts["grounded"] += 1
+                if self.grounded_since is None:
+                    self.grounded_since = now
+                if now - self.grounded_since >= c.liftoff_timeout:
+                    return Verdict("failsafe", f"no liftoff: the reference is {up_ref:.2f} m up and the vehicle "
+                                               f"{up:.2f} m, {now - self.grounded_since:.1f} s after it left the "
+                                               "ground (too little thrust: a --vehicle model lighter than the "
+                                               "airframe? an autopilot that ignores setpoints while landed?)")
+            else:
+                self.grounded_since = None
         return FLY
 
     def check_command(self, now: float, cmd, clipped: bool, position_error: float = 0.0) -> Verdict:
