@@ -27,17 +27,26 @@ PERTURBATIONS: dict[str, dict[str, str]] = {
     "payload": {"mass": "SIM_PAYLOAD_MASS", "inertia": "SIM_PAYLOAD_INER"},
     "rotor": {"rotor": "SIM_ROTOR_FAIL", "eff": "SIM_ROTOR_EFF"},
     "noise": {"on": "SIM_NOISE_ON", "ang": "SIM_NOISE_ANG", "rate": "SIM_NOISE_RATE", "pos": "SIM_NOISE_POS",
-              "vel": "SIM_NOISE_VEL"},
+              "vel": "SIM_NOISE_VEL", "acc": "SIM_NOISE_ACC"},
     "latency": {"ms": "SIM_LATENCY_MS"},
+    "estimator": {"tc": "SIM_EST_TC"},
+    "motor": {"tc": "SIM_MOT_TC"},
 }
+# a motion-capture room: the same parameters as "noise" at its sizes (0.05 deg, 0.2 deg/s, 0.5 mm, 5 mm/s; the
+# accelerometer as "noise"'s)
+PERTURBATIONS["mocap"] = dict(PERTURBATIONS["noise"])
+MOCAP = {"on": 1, "ang": math.radians(0.05), "rate": math.radians(0.2), "pos": 0.0005, "vel": 0.005}
 # what a bare name means: the thesis's 5 % input sine at 1 Hz (Ch. 3.7), 1 m/s^2 at 5 Hz (6.47), ...
 BARE = {"sine": {"frac": 0.05}, "dcos": {"amp": 1.0}, "wind": {"n": 2.0}, "gust": {"std": 0.5},
-        "payload": {"mass": 1.2}, "rotor": {"rotor": 1}, "noise": {"on": 1}, "latency": {"ms": 10.0}}
+        "payload": {"mass": 1.2}, "rotor": {"rotor": 1}, "noise": {"on": 1}, "latency": {"ms": 10.0},
+        "estimator": {"tc": 0.02}, "motor": {"tc": 0.02}, "mocap": MOCAP}
 # the fields that switch a perturbation on (its size); the others only shape it. Fields given without any of
 # these keep the bare value: "noise:pos=0.001" is noise on with 1 mm on positions, "sine:hz=2" the 5 % sine at
 # 2 Hz (these were silently off before: each size's default is 0)
 SIZES = {"sine": ("frac",), "dcos": ("amp",), "wind": ("n", "e", "d"), "gust": ("std",), "payload": ("mass",),
-         "rotor": ("rotor",), "noise": ("on",), "latency": ("ms",)}
+         "rotor": ("rotor",), "noise": ("on",), "latency": ("ms",), "estimator": ("tc",), "motor": ("tc",),
+         "mocap": ("on",)}
+PRESETS = frozenset({"mocap"})   # their BARE values are always the start (a field given overrides one of them)
 
 
 # every parameter above at the vehicle's default: the perturbation off (and its shape back to the default)
@@ -46,7 +55,8 @@ OFF: dict[str, float] = {
     "SIM_WIND_N": 0.0, "SIM_WIND_E": 0.0, "SIM_WIND_D": 0.0, "SIM_GUST_STD": 0.0, "SIM_GUST_TAU": 2.0,
     "SIM_PAYLOAD_MASS": 1.0, "SIM_PAYLOAD_INER": 1.0, "SIM_ROTOR_FAIL": 0.0, "SIM_ROTOR_EFF": 0.8,
     "SIM_NOISE_ON": 0.0, "SIM_NOISE_ANG": math.radians(0.2), "SIM_NOISE_RATE": math.radians(1.0),
-    "SIM_NOISE_POS": 0.005, "SIM_NOISE_VEL": 0.02, "SIM_LATENCY_MS": 0.0,
+    "SIM_NOISE_POS": 0.005, "SIM_NOISE_VEL": 0.02, "SIM_NOISE_ACC": 0.1, "SIM_LATENCY_MS": 0.0, "SIM_EST_TC": 0.0,
+    "SIM_MOT_TC": 0.0,
 }
 Limits = Callable[[str], tuple[float, float, str]]      # parameter -> (min, max, unit)
 
@@ -62,7 +72,7 @@ def perturbation_params(name: str, params: dict | None = None, *, limits: Limits
         raise PerturbationError(f"unknown perturbation {name!r}; known: {', '.join(PERTURBATIONS)}")
     fields = PERTURBATIONS[name]
     given = dict(params or {})
-    if not any(f in given for f in SIZES[name]):
+    if name in PRESETS or not any(f in given for f in SIZES[name]):
         given = {**BARE[name], **given}
     out = {}
     for field, value in given.items():

@@ -19,6 +19,7 @@ import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
 from offboard.controllers.switches import SWITCH_CHOICES
+from offboard.service.config import ATTITUDE_LAWS, LEVELS
 from offboard.service.liftoff import GROUND_MODES
 from offboard.trial import AXES, loop_stats
 
@@ -52,8 +53,13 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--vehicle", default="rolling-spider", metavar="NAME|FILE",
                     help="the vehicle description the controller models (default rolling-spider)")
     ap.add_argument("--rate", type=float, default=200.0, metavar="HZ", help="loop rate, 1..1000 Hz (default 200)")
-    ap.add_argument("--level", default="auto", choices=("auto", "torque", "attitude", "position"),
-                    help="setpoint level (auto: torque on the built-in sim, attitude on PX4 / ArduPilot)")
+    ap.add_argument("--level", default="auto", choices=LEVELS,
+                    help="setpoint level (auto: torque on the built-in sim, attitude on PX4 / ArduPilot; rate: "
+                         "body rates and thrust; docs/inner-loop.md)")
+    ap.add_argument("--attitude-law", default="inverted", choices=ATTITUDE_LAWS,
+                    help="at the attitude level: inverted (default) flies the law's torques through the "
+                         "autopilot's attitude and rate loops inverted (its compensator included); desired sends "
+                         "the law's desired attitude for the autopilot to track (docs/inner-loop.md)")
     ap.add_argument("--switch", default="auto", choices=SWITCH_CHOICES,
                     help="the sliding laws' switching function: auto (default) flies tanh(S / 0.05) on the "
                          "Ch. 3 / 4 stacks (smc, erlsm, hpc-*, tluc-erlsm) and the printed law on the others; sign "
@@ -213,7 +219,8 @@ def offboard_main(argv) -> int:
     try:
         _preflight(args)
         cfg = ServiceConfig(connect=args.connect, controller=args.controller, vehicle=args.vehicle, rate=args.rate,
-                            level=args.level, name=args.name, sysid=args.sysid, lockstep=args.lockstep,
+                            level=args.level, attitude_law=args.attitude_law, name=args.name, sysid=args.sysid,
+                            lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
                             ready_timeout=args.ready_timeout,
@@ -319,7 +326,8 @@ def trial_main(argv) -> int:
                             seed=args.seed, vehicle=args.vehicle, rate=args.rate, level=args.level, timing=timing,
                             telemetry=args.telemetry, zenoh_connect=args.zenoh_connect, offline=args.offline,
                             name=args.name, realtime_priority=args.realtime_priority, switch=args.switch,
-                            service_options={"ground_compensator": args.ground_compensator}, say=say)
+                            service_options={"ground_compensator": args.ground_compensator,
+                                             "attitude_law": args.attitude_law}, say=say)
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)

@@ -13,11 +13,13 @@ import numpy as np
 
 @dataclass
 class State:
-    """Measured vehicle state: time (s), X = [phi, theta, psi, x, y, z] and its rate Xdot."""
+    """Measured vehicle state: time (s), X = [phi, theta, psi, x, y, z] and its rate Xdot; acc, when the vehicle's
+    accelerometer is read, the measured translational acceleration [x_ddot, y_ddot, z_ddot] (NED, m/s^2)."""
 
     t: float
     X: np.ndarray
     Xdot: np.ndarray
+    acc: np.ndarray | None = None
 
     @property
     def position(self) -> np.ndarray:

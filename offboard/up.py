@@ -192,7 +192,8 @@ def _start_service(args, name, endpoint, sim):
     from offboard.service import OffboardService, ServiceConfig, ServiceError
 
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{args.api_port}", controller=args.controller,
-                        vehicle=args.vehicle, rate=args.rate, level=args.level, name=name,
+                        vehicle=args.vehicle, rate=args.rate, level=args.level, attitude_law=args.attitude_law,
+                        name=name,
                         zenoh_connect=args.zenoh_connect, zenoh_listen=endpoint,
                         realtime_priority=args.realtime_priority, switch=args.switch,
                         ground_compensator=args.ground_compensator)
@@ -219,7 +220,8 @@ class _FleetMember:
         self.lines: list[str] = []
         argv = ["offboard", "--connect", f"udpin://127.0.0.1:{args.api_port + index}", "--sysid", str(index + 1),
                 "--name", name, "--zenoh-connect", endpoint, "--controller", args.controller, "--vehicle",
-                str(args.vehicle), "--rate", f"{args.rate:g}", "--level", args.level,
+                str(args.vehicle), "--rate", f"{args.rate:g}", "--level", args.level, "--attitude-law",
+                args.attitude_law,
                 "--realtime-priority", "off" if args.realtime_priority is None else str(args.realtime_priority),
                 "--switch", args.switch, "--ground-compensator", args.ground_compensator]
         if args.mission and args.mission != "none":

@@ -31,7 +31,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from offboard.model.mixer import Mixer
-from offboard.model.rotation import body_to_euler_rates, euler_rates_to_body, wrap_angle
+from offboard.model.rotation import (
+    body_to_euler_rates,
+    euler_rates_to_body,
+    w_dot_times_rates,
+    wrap_angle,
+)
+from offboard.model.rotation import quaternion_conjugate as _quat_inv
+from offboard.model.rotation import quaternion_from_euler as _quat_from_euler
+from offboard.model.rotation import quaternion_multiply as _quat_mul
 from offboard.model.vehicle import Vehicle
 
 KINDS = ("position", "velocity", "attitude", "rates", "idle")
@@ -193,30 +201,11 @@ def gain_range(name: str, vehicle: Vehicle, dt: float = 0.005) -> tuple[float, f
 
 # --- small vector and quaternion helpers (Hamilton, [w, x, y, z], body -> NED) --------------------------------
 
-def _quat_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
-
-
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b for 3-vectors (np.cross costs ~40 us per call; this ~2 us)."""
     a0, a1, a2 = a
     b0, b1, b2 = b
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
-
-
-def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a0, a1, a2, a3 = a
-    b0, b1, b2, b3 = b
-    return np.array([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
-                     a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0])
-
-
-def _quat_inv(q: np.ndarray) -> np.ndarray:
-    return np.array([q[0], -q[1], -q[2], -q[3]])     # unit quaternions only
 
 
 def _quat_normalised(q: np.ndarray) -> np.ndarray:
@@ -558,7 +547,7 @@ class OnboardController:
         alpha = k["rate_p"] * rate_err + self._rate_int - k["rate_d"] * self._ang_acc + k["rate_ff"] * rate_sp
         last["angular_acceleration_setpoint"] = alpha
         # body angular acceleration -> Euler-angle acceleration of (2.22): eta_ddot = W^-1 (alpha - W_dot eta_dot)
-        eta_ddot = body_to_euler_rates(angles, alpha - _w_dot_eta_dot(angles, Xd[0:3]))
+        eta_ddot = body_to_euler_rates(angles, alpha - w_dot_times_rates(angles, Xd[0:3]))
         torque = self.inertia * eta_ddot                            # G of (2.22): eta_ddot = tau / I
         u1 = min(max(thrust, 0.0), 1.0) * self.max_thrust
         u_req = np.array([u1, torque[0], torque[1], torque[2]])
@@ -810,18 +799,6 @@ def _last_template() -> dict[str, np.ndarray]:
         "velocity_limited": no, "tilt_limited": no, "thrust_vector_saturated": no, "thrust_clipped": no,
         "rate_limited": np.zeros(3, bool),
     }
-
-
-def _w_dot_eta_dot(angles: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
-    """d/dt of W(eta) (2.3) times eta_dot: the part of Omega_dot that Euler-angle rates give at eta_ddot = 0."""
-    phi, th = angles[0], angles[1]
-    dph, dth, dps = eta_dot
-    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
-    return np.array([
-        -dps * cth * dth,
-        -dth * sph * dph + dps * (cph * cth * dph - sph * sth * dth),
-        -dth * cph * dph - dps * (sph * cth * dph + cph * sth * dth),
-    ])
 
 
 # --- the cascade as an offboard Controller (for simulate() and the baseline comparison) ------------------------

@@ -7,7 +7,8 @@
 - Gusts: a first-order Gauss-Markov wind added to it (standard deviation, correlation time).
 - PayloadChange: at a time, the truth mass and inertias are multiplied (a payload picked up or dropped).
 - RotorFault: at a time, one rotor's thrust and drag fall to a fraction (loss of efficiency).
-- SensorNoise: white Gaussian noise on the measured angles, positions and their rates.
+- SensorNoise: white Gaussian noise on the measured angles, positions and their rates, and on the accelerometer
+  (its own generator, so that switching the IMU on changes none of the state's draws).
 - MeasurementDelay: the controller sees the state of `seconds` ago (rounded to control periods).
 
 Every random draw comes from one numpy Generator seeded per run, so a seed reproduces a run exactly.
@@ -71,6 +72,7 @@ class SensorNoise:
     rate: float = math.radians(1.0)    # rad/s
     position: float = 0.005            # m
     velocity: float = 0.02             # m/s
+    accel: float = 0.1                 # m/s^2 on the accelerometer (HIGHRES_IMU), drawn from its own generator
 
 
 @dataclass(frozen=True)
@@ -161,6 +163,16 @@ class PerturbationSet:
             X = X + sx * self._rng.standard_normal(X.shape)
             Xdot = Xdot + sv * self._rng.standard_normal(Xdot.shape)
         return X, Xdot
+
+    def accel_measurement(self, f: np.ndarray) -> np.ndarray:
+        """What the accelerometer reads of the true specific force f (FRD, m/s^2): with SensorNoise, plus white
+        noise of SensorNoise.accel from a generator of its own (seeded from the run's seed)."""
+        noises = self.of(SensorNoise)
+        if not noises or noises[0].accel <= 0.0:
+            return f
+        if not hasattr(self, "_acc_rng"):
+            self._acc_rng = np.random.default_rng([self.seed, 1])
+        return f + noises[0].accel * self._acc_rng.standard_normal(np.shape(f))
 
     def describe(self) -> str:
         return ", ".join(type(it).__name__ for it in self.items) or "none"

@@ -13,6 +13,9 @@ Groups:
 - failsafe: offboard loss (COM_OF_LOSS_T, COM_OBL_RC_ACT, SIM_OBL_LAND_T) and automatic disarming.
 - flight: what the on-board (PX4-style) controller and mission mode use: MIS_TAKEOFF_ALT, RTL_RETURN_ALT,
   MPC_* speed and tilt limits, NAV_ACC_RAD, NAV_MC_ALT_RAD.
+- attitude: the on-board attitude and rate loops' gains under PX4's names (MC_*; the rate gains in rad/s^2 per
+  rad/s, not PX4's normalised torque: docs/onboard-controller.md), defaults from sim_bridge.onboard.default_gains
+  for the vehicle at the 5 ms period: what an offboard client reads to model the inner loop (offboard/inner_loop).
 - battery: the simple battery model (BAT1_*, BAT_*_THR, PX4 SITL's SIM_BAT_DRAIN / SIM_BAT_MIN_PCT).
 - perturbation: faults and perturbations switchable while flying; `perturbations()` turns them into
   `sim_bridge.perturbations` objects and `apply_perturbations()` installs them on a running TruthPlant.
@@ -58,7 +61,7 @@ TYPE_NAMES = {MAV_PARAM_TYPE_INT32: "INT32", MAV_PARAM_TYPE_REAL32: "REAL32"}
 INT32_WIRE_MIN = -4194304
 INT32_WIRE_MAX = 2139095040
 
-GROUPS = ("vehicle", "limits", "failsafe", "flight", "battery", "perturbation")
+GROUPS = ("vehicle", "limits", "failsafe", "flight", "attitude", "battery", "perturbation")
 
 
 class ParamError(ValueError):
@@ -173,6 +176,32 @@ _SPECS = [
     _spec("NAV_ACC_RAD", "acc_rad", R, 0.05, 200.0, 1.0, "m", "flight",
           "Horizontal acceptance radius when a waypoint gives none"),
     _spec("NAV_MC_ALT_RAD", "alt_acc_rad", R, 0.05, 10.0, 0.8, "m", "flight", "Vertical acceptance radius"),
+    # --- attitude: the on-board attitude and rate loops (sim_bridge.onboard GAIN_SPECS; defaults per vehicle) --
+    _spec("MC_ROLL_P", "mc_roll_p", R, 0.0, 12.0, None, "1/s", "attitude", "Roll attitude P: rate setpoint per rad"),
+    _spec("MC_PITCH_P", "mc_pitch_p", R, 0.0, 12.0, None, "1/s", "attitude", "Pitch attitude P: rate setpoint per rad"),
+    _spec("MC_YAW_P", "mc_yaw_p", R, 0.0, 12.0, None, "1/s", "attitude", "Yaw attitude P: rate setpoint per rad"),
+    _spec("MC_ROLLRATE_P", "mc_rollrate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
+          "Roll rate P (rad/s^2 per rad/s; at most 1 / period)"),
+    _spec("MC_ROLLRATE_I", "mc_rollrate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", "Roll rate I"),
+    _spec("MC_ROLLRATE_D", "mc_rollrate_d", R, 0.0, 1.0, None, "", "attitude", "Roll rate D (per rad/s^2)"),
+    _spec("MC_ROLLRATE_FF", "mc_rollrate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", "Roll rate feed-forward"),
+    _spec("MC_ROLLRATE_MAX", "mc_rollrate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", "Roll rate limit"),
+    _spec("MC_PITCHRATE_P", "mc_pitchrate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
+          "Pitch rate P (rad/s^2 per rad/s; at most 1 / period)"),
+    _spec("MC_PITCHRATE_I", "mc_pitchrate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", "Pitch rate I"),
+    _spec("MC_PITCHRATE_D", "mc_pitchrate_d", R, 0.0, 1.0, None, "", "attitude", "Pitch rate D (per rad/s^2)"),
+    _spec("MC_PITCHRATE_FF", "mc_pitchrate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", "Pitch rate feed-forward"),
+    _spec("MC_PITCHRATE_MAX", "mc_pitchrate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", "Pitch rate limit"),
+    _spec("MC_YAWRATE_P", "mc_yawrate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
+          "Yaw rate P (rad/s^2 per rad/s; at most 1 / period)"),
+    _spec("MC_YAWRATE_I", "mc_yawrate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", "Yaw rate I"),
+    _spec("MC_YAWRATE_D", "mc_yawrate_d", R, 0.0, 1.0, None, "", "attitude", "Yaw rate D (per rad/s^2)"),
+    _spec("MC_YAWRATE_FF", "mc_yawrate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", "Yaw rate feed-forward"),
+    _spec("MC_YAWRATE_MAX", "mc_yawrate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", "Yaw rate limit"),
+    _spec("MC_RR_INT_LIM", "mc_rr_int_lim", R, 0.0, 1.0, None, "norm", "attitude",
+          "Roll rate integrator limit, fraction of the largest roll acceleration"),
+    _spec("MC_PR_INT_LIM", "mc_pr_int_lim", R, 0.0, 1.0, None, "norm", "attitude", "Pitch rate integrator limit"),
+    _spec("MC_YR_INT_LIM", "mc_yr_int_lim", R, 0.0, 1.0, None, "norm", "attitude", "Yaw rate integrator limit"),
     # --- battery model -------------------------------------------------------------------------------------
     _spec("BAT1_N_CELLS", "bat_n_cells", I, 1, 16, 1, "", "battery", "Cells in series"),
     _spec("BAT1_CAPACITY", "bat_capacity", R, -1.0, 100000.0, 550.0, "mAh", "battery", "Capacity (-1 unknown)"),
@@ -211,12 +240,18 @@ _SPECS = [
           "Angle-rate noise std"),
     _spec("SIM_NOISE_POS", "noise_pos", R, 0.0, 1.0, _NOISE.position, "m", "perturbation", "Position noise std"),
     _spec("SIM_NOISE_VEL", "noise_vel", R, 0.0, 2.0, _NOISE.velocity, "m/s", "perturbation", "Velocity noise std"),
+    _spec("SIM_NOISE_ACC", "noise_acc", R, 0.0, 20.0, _NOISE.accel, "m/s^2", "perturbation",
+          "Accelerometer noise std (HIGHRES_IMU)"),
+    _spec("SIM_EST_TC", "est_tc", R, 0.0, 1.0, 0.0, "s", "perturbation",
+          "Estimator lag: the published state follows the measured one through a first-order lag (0 off)"),
     _spec("SIM_LATENCY_MS", "latency_ms", R, 0.0, 1000.0, 0.0, "ms", "perturbation",
           "Added measurement latency (rounded to control periods)"),
     _spec("SIM_ROTOR_FAIL", "rotor_fail", I, 0, 4, 0, "", "perturbation",
           "Weakened rotor 1..4 (0 none)"),
     _spec("SIM_ROTOR_EFF", "rotor_eff", R, 0.0, 1.0, 0.8, "norm", "perturbation",
           "Thrust and drag fraction left to SIM_ROTOR_FAIL"),
+    _spec("SIM_MOT_TC", "mot_tc", R, 0.0, 0.2, 0.0, "s", "perturbation",
+          "Motor time constant: first-order lag of the rotor thrusts (0: none, the thesis model)"),
     _spec("SIM_SEED", "seed", I, 0, 2**24 - 1, 0, "", "perturbation", "Seed of gusts and sensor noise"),
 ]
 
@@ -235,7 +270,7 @@ def _check_table() -> None:
         assert s.type in TYPE_NAMES and s.group in GROUPS and s.min <= s.max, s.name
         if s.type == MAV_PARAM_TYPE_INT32:
             assert INT32_WIRE_MIN <= s.min and s.max <= INT32_WIRE_MAX, s.name
-        assert s.default is not None or s.read_only, s.name
+        assert s.default is not None or s.read_only or s.group == "attitude", s.name   # per-vehicle defaults
 
 
 _check_table()
@@ -297,7 +332,22 @@ def vehicle_values(vehicle: Vehicle) -> dict[str, float | int]:
         veh_config=0 if vehicle.configuration == "x" else 1,
         thr_max_n=float(lim[0]), tq_max_x=float(lim[1]), tq_max_y=float(lim[2]), tq_max_z=float(lim[3]),
         thr_hover=vehicle.mass * vehicle.g / vehicle.max_total_thrust,
+        **attitude_gain_values(vehicle),
     )
+
+
+ATTITUDE_GAINS = tuple(f"MC_{ax}_P" for ax in ("ROLL", "PITCH", "YAW")) + tuple(
+    f"MC_{ax}RATE_{k}" for ax in ("ROLL", "PITCH", "YAW") for k in ("P", "I", "D", "FF", "MAX")) + (
+    "MC_RR_INT_LIM", "MC_PR_INT_LIM", "MC_YR_INT_LIM")
+
+
+def attitude_gain_values(vehicle: Vehicle, dt: float = 0.005) -> dict[str, float]:
+    """The attitude-group fields of SimSettings: the on-board controller's default gains for this vehicle and
+    control period (sim_bridge.onboard.default_gains), by attribute name."""
+    from sim_bridge.onboard import default_gains
+
+    g = default_gains(vehicle, dt)
+    return {name.lower(): float(g[name]) for name in ATTITUDE_GAINS}
 
 
 @dataclass
@@ -352,6 +402,29 @@ class SimSettings:
     tilt_max: float = 45.0
     acc_rad: float = 1.0
     alt_acc_rad: float = 0.8
+    # attitude (None: from the vehicle, sim_bridge.onboard.default_gains at the 5 ms period)
+    mc_roll_p: float | None = None
+    mc_pitch_p: float | None = None
+    mc_yaw_p: float | None = None
+    mc_rollrate_p: float | None = None
+    mc_rollrate_i: float | None = None
+    mc_rollrate_d: float | None = None
+    mc_rollrate_ff: float | None = None
+    mc_rollrate_max: float | None = None
+    mc_pitchrate_p: float | None = None
+    mc_pitchrate_i: float | None = None
+    mc_pitchrate_d: float | None = None
+    mc_pitchrate_ff: float | None = None
+    mc_pitchrate_max: float | None = None
+    mc_yawrate_p: float | None = None
+    mc_yawrate_i: float | None = None
+    mc_yawrate_d: float | None = None
+    mc_yawrate_ff: float | None = None
+    mc_yawrate_max: float | None = None
+    mc_rr_int_lim: float | None = None
+    mc_pr_int_lim: float | None = None
+    mc_yr_int_lim: float | None = None
+    mot_tc: float = 0.0
     # battery
     bat_n_cells: int = 1
     bat_capacity: float = 550.0
@@ -380,6 +453,8 @@ class SimSettings:
     noise_rate: float = _NOISE.rate
     noise_pos: float = _NOISE.position
     noise_vel: float = _NOISE.velocity
+    noise_acc: float = _NOISE.accel
+    est_tc: float = 0.0
     latency_ms: float = 0.0
     rotor_fail: int = 0
     rotor_eff: float = 0.8
@@ -500,7 +575,8 @@ class SimSettings:
             if self.rotor_fail > 0 and self.rotor_eff != 1.0:
                 items.append(RotorFault(t_now, self.rotor_fail, self.rotor_eff))
             if self.noise_on:
-                items.append(SensorNoise(self.noise_angle, self.noise_rate, self.noise_pos, self.noise_vel))
+                items.append(SensorNoise(self.noise_angle, self.noise_rate, self.noise_pos, self.noise_vel,
+                                         self.noise_acc))
             if self.latency_ms > 0.0:
                 items.append(MeasurementDelay(self.latency_ms / 1000.0))
             return tuple(items)
@@ -524,6 +600,33 @@ class SimSettings:
         return pset
 
 
+def markdown_table(vehicle_name: str = "Rolling Spider") -> str:
+    """The parameter tables of docs/sim-parameters.md, one per group (`python -m sim_bridge.settings` prints
+    them); "vehicle" defaults show the Rolling Spider's value."""
+    from offboard.model.vehicle import rolling_spider
+
+    derived = vehicle_values(rolling_spider())
+    out = []
+    for group in GROUPS:
+        out += [f"#### {group}", "", "| # | name | type | unit | default | range | RO | description |",
+                "|---|---|---|---|---|---|---|---|"]
+        for name in PARAM_NAMES:
+            sp = PARAMETERS[name]
+            if sp.group != group:
+                continue
+            if sp.default is None:
+                d = derived[sp.attr]
+                default = f"vehicle ({int(d) if sp.type == MAV_PARAM_TYPE_INT32 else f'{d:.4g}'})"
+            else:
+                default = _fmt(sp.default)
+            rng = (", ".join(f"{v} {label}" for v, label in sp.values) if sp.values
+                   else f"{_fmt(sp.min)}..{_fmt(sp.max)}")
+            out.append(f"| {PARAM_INDEX[name]} | `{name}` | {sp.type_name} | {sp.unit} | {default} | {rng} | "
+                       f"{'yes' if sp.read_only else ''} | {sp.description} |")
+        out.append("")
+    return "\n".join(out)
+
+
 def _check_defaults() -> None:
     """The dataclass defaults and the table's defaults are one set of numbers."""
     from dataclasses import MISSING, fields
@@ -536,3 +639,7 @@ def _check_defaults() -> None:
 
 
 _check_defaults()
+
+
+if __name__ == "__main__":      # uv run python -m sim_bridge.settings > the tables of docs/sim-parameters.md
+    print(markdown_table())

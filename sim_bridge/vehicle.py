@@ -35,12 +35,13 @@ import numpy as np
 
 from gcs.mission_items import global_to_local, local_to_global, to_local
 from offboard.model.rotation import euler_rates_to_body, rotation_matrix, wrap_angle
+from offboard.model.rotation import quaternion_from_euler as _quaternion_from_euler
 from offboard.model.vehicle import Vehicle, rolling_spider
 from sim_bridge.mavlink.identity import Mode
 from sim_bridge.mavlink.offboard import OffboardTarget, SetpointRejected, SetpointStream
 from sim_bridge.onboard import OnboardController, OnboardSetpoint
 from sim_bridge.plant import TruthPlant
-from sim_bridge.settings import SimSettings
+from sim_bridge.settings import ATTITUDE_GAINS, SimSettings, attitude_gain_values
 
 HOME_DEFAULT = (47.397742, 8.545594, 488.0)     # PX4 SITL's default home (Zurich)
 
@@ -108,11 +109,8 @@ def global_to_ned(origin: tuple[float, float, float], lat: float, lon: float, al
 
 
 def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)
+    """offboard.model.rotation.quaternion_from_euler as a tuple (what the telemetry builders send)."""
+    return tuple(float(x) for x in _quaternion_from_euler(phi, theta, psi))
 
 
 # --- battery ------------------------------------------------------------------------------------------------
@@ -278,6 +276,12 @@ class SimVehicle:
         self.settings = settings or default_settings(self.description, self.sysid)
         self.plant = TruthPlant(self.description, physics_dt=physics_dt)
         self.controller = OnboardController(self.description, dt=self.dt)
+        if self.dt != 0.005:
+            # the attitude-group defaults are the 5 ms period's (the rate P scales with 1 / period)
+            at5, here = attitude_gain_values(self.description), attitude_gain_values(self.description, self.dt)
+            for name in ATTITUDE_GAINS:
+                if self.settings.get(name) == at5[name.lower()]:
+                    self.settings.set(name, here[name.lower()], force=True)
         self.battery = Battery(self.settings, self.description)
         self.mission = mission
         self.offboard = SetpointStream()
@@ -317,6 +321,7 @@ class SimVehicle:
         self.X = np.zeros(6)
         self.Xdot = np.zeros(6)
         self.accel = np.zeros(3)
+        self.imu_accel = np.array([0.0, 0.0, -self.description.g])   # the accelerometer's reading (FRD)
         self._rates_cache = None
         self._quat_cache = None
         self._sync_settings()
@@ -382,12 +387,19 @@ class SimVehicle:
         s = self.settings
         if s.version != self._settings_version:
             self._settings_version = s.version
-            for gain, value in (("MPC_XY_VEL_MAX", s.xy_vel_max), ("MPC_Z_VEL_MAX_UP", s.z_vel_max_up),
-                                ("MPC_Z_VEL_MAX_DN", s.z_vel_max_dn), ("MPC_TILTMAX_AIR", s.tilt_max)):
+            gains = [("MPC_XY_VEL_MAX", s.xy_vel_max), ("MPC_Z_VEL_MAX_UP", s.z_vel_max_up),
+                     ("MPC_Z_VEL_MAX_DN", s.z_vel_max_dn), ("MPC_TILTMAX_AIR", s.tilt_max)]
+            gains += [(name, s.get(name)) for name in ATTITUDE_GAINS]
+            for gain, value in gains:
+                if self.controller.gains.get(gain) == value:
+                    continue
                 try:
                     self.controller.set_gain(gain, value)
                 except (KeyError, ValueError) as exc:
+                    # beyond what this control period allows (a rate P above 1 / period): the parameter goes back
                     self.say(WARNING, f"{gain}: {exc}"[:100])
+                    if gain in ATTITUDE_GAINS:
+                        s.set(gain, self.controller.gains[gain], force=True)
         if s.perturbation_version != self._pert_version or self.pset is None:
             self._pert_version = s.perturbation_version
             self.pset = s.apply_perturbations(self.plant, self.description, self.dt, self.t)
@@ -1021,6 +1033,20 @@ class SimVehicle:
         self.last_setpoint = sp
         return self.controller.step(self.t, X, Xd, sp)
 
+    def _motor_lag(self, u: np.ndarray) -> np.ndarray:
+        """SIM_MOT_TC: the rotors' thrusts follow the demand through a first-order lag (exact for a demand held
+        over the period, at its end: u(k) = b u(k-1) + (1 - b) demand, b = exp(-T / tc)). The mixer is linear in
+        the squared rotor speeds, so the lag on u is the lag on each rotor's thrust, and a blend of two feasible
+        inputs stays within the rotor limits. 0: none (the thesis model)."""
+        tc = self.settings.mot_tc
+        if tc <= 0.0 or not self.armed:
+            self._u_lagged = u
+            return u
+        prev = getattr(self, "_u_lagged", None)
+        b = math.exp(-self.dt / tc)
+        self._u_lagged = u if prev is None else b * prev + (1.0 - b) * u
+        return self._u_lagged
+
     def _mission_status(self) -> None:
         """MISSION_CURRENT's mission_state / mission_mode on the mission server (MISSION_STATE values)."""
         m = self.mission
@@ -1043,6 +1069,7 @@ class SimVehicle:
         if not np.all(np.isfinite(u)):
             u = np.zeros(4)
         self.u = u
+        u = self._motor_lag(u)
         v_before = self.truth[9:12].copy()
         inputs = self.pset.plant_inputs(self.t, self.plant)
         lift = 0.0
@@ -1126,15 +1153,36 @@ class SimVehicle:
         self._ground_time = LAND_DETECT_TIME
         self.controller.reset(None, None)
         self.accel = np.zeros(3)
+        self._est = None
 
     def _measure(self) -> None:
         X, Xd = self.pset.measurement(self.plant.X, self.plant.Xdot)
         X = np.asarray(X, float).reshape(-1)
         Xd = np.asarray(Xd, float).reshape(-1)
         if np.all(np.isfinite(X)) and np.all(np.isfinite(Xd)):
+            X, Xd = self._estimator_lag(X, Xd)
             self.X, self.Xdot = X.copy(), Xd.copy()
         self._rates_cache = None
         self._quat_cache = None
+        f = self.pset.accel_measurement(self.specific_force())
+        self.imu_accel = f if np.all(np.isfinite(f)) else self.imu_accel
+
+    def _estimator_lag(self, X: np.ndarray, Xd: np.ndarray):
+        """SIM_EST_TC: the state the vehicle publishes (and flies on) follows the measured one through a
+        first-order lag, the way an EKF's output trails the motion (0: none). The yaw is lagged on its wrapped
+        difference so that a +-pi wrap of the measurement does not swing it the long way round."""
+        tc = self.settings.est_tc
+        prev = getattr(self, "_est", None)
+        if tc <= 0.0 or prev is None:
+            self._est = (X.copy(), Xd.copy())
+            return X, Xd
+        b = math.exp(-self.dt / tc)
+        dX = X - prev[0]
+        dX[2] = float(wrap_angle(dX[2]))
+        Xl = prev[0] + (1.0 - b) * dX
+        Xdl = b * prev[1] + (1.0 - b) * Xd
+        self._est = (Xl, Xdl)
+        return Xl.copy(), Xdl.copy()
 
     # --- IMU ----------------------------------------------------------------------------------------------------
     def specific_force(self) -> np.ndarray:

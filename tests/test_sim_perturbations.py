@@ -9,6 +9,7 @@ from gcs.sim_perturbations import (
     BARE,
     OFF,
     PERTURBATIONS,
+    PRESETS,
     SIZES,
     PerturbationError,
     clear_params,
@@ -22,7 +23,9 @@ def test_a_bare_name_and_its_size():
     assert perturbation_params("sine") == {"SIM_SINE_FRAC": 0.05}
     assert perturbation_params("sine", {"frac": 0.1, "hz": 2}) == {"SIM_SINE_FRAC": 0.1, "SIM_SINE_HZ": 2.0}
     assert set(SIZES) == set(PERTURBATIONS) == set(BARE)
-    assert all(set(SIZES[n]) <= set(PERTURBATIONS[n]) and set(BARE[n]) <= set(SIZES[n]) for n in PERTURBATIONS)
+    assert all(set(SIZES[n]) <= set(PERTURBATIONS[n]) and set(BARE[n]) <= set(SIZES[n]) for n in PERTURBATIONS
+               if n not in PRESETS)
+    assert all(set(BARE[n]) <= set(PERTURBATIONS[n]) for n in PRESETS)
 
 
 def test_fields_that_only_shape_a_perturbation_keep_it_on():

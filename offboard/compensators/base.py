@@ -2,8 +2,9 @@
 
 A compensator estimates the lumped perturbation Gamma of Xddot = F + G U + Gamma (3.9 / 4.7 / 5.4) for
 the six channels X = [phi, theta, psi, x, y, z]; the stack subtracts the estimate in its law
-(3.19 / 4.20 / 5.18). At the start of a period the stack calls estimate(t, X, Xdot) (only the current
-measurement and the history may be used); at its end record(StepRecord) with what was computed and sent.
+(3.19 / 4.20 / 5.18). At the start of a period the stack calls estimate(t, X, Xdot, acc) (only the current
+measurement, the accelerometer's translational acceleration acc when read, and the history may be used); at
+its end record(StepRecord) with what was computed and sent.
 """
 
 from __future__ import annotations
@@ -56,11 +57,26 @@ class Compensator:
     def reset(self) -> None:
         self._signals = {}
 
-    def estimate(self, t: float, X: np.ndarray, Xdot: np.ndarray) -> np.ndarray:
+    def estimate(self, t: float, X: np.ndarray, Xdot: np.ndarray, acc: np.ndarray | None = None) -> np.ndarray:
         return np.zeros(np.shape(X))
 
     def record(self, rec: StepRecord) -> None:
         pass
+
+    @property
+    def reads_accelerometer(self) -> bool:
+        """Its translational Gamma(t - tau) comes from the accelerometer (DelayedPerturbation "imu")."""
+        delayed = getattr(self, "delayed", None)
+        return delayed is not None and delayed.acceleration == "imu"
+
+    def read_accelerometer(self) -> bool:
+        """Take the translational acceleration from the accelerometer where this compensator differences the
+        measured velocity ("velocity" -> "imu", DelayedPerturbation); the printed forms keep their (3.31) / (4.9).
+        True if it now reads the accelerometer."""
+        delayed = getattr(self, "delayed", None)
+        if delayed is not None and delayed.acceleration == "velocity":
+            delayed.acceleration = "imu"
+        return self.reads_accelerometer
 
     def applied(self, U_model: np.ndarray) -> None:
         """The vehicle reports that the input held over the last recorded period was U_model (what the rotors

@@ -175,9 +175,9 @@ class HierarchicalCompensator(Compensator):
         self._sm = None          # Gamma_SM(t - tau)
         self._total = None       # Gamma_hat(t - tau) as returned
 
-    def estimate(self, t, X, Xdot):
+    def estimate(self, t, X, Xdot, acc=None):
         shape = np.shape(X)
-        g = self.delayed.gamma(X, Xdot, t)
+        g = self.delayed.gamma(X, Xdot, t, acc)
         if g is None or self._ff_meas is None:
             zero = np.zeros(shape)
             self._signals = {"total": zero, "ffpc": zero, "fbpc": zero, "smpc": zero}

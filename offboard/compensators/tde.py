@@ -13,6 +13,15 @@ acceleration: how Xddot(t - tau) is obtained.
               is paired with U(t - tau): the estimate then feeds back on itself.
   "position"  (for position-only measurement): (X(t) - 2 X(t - tau) + X(t - 2 tau)) / tau^2, paired with
               the mean of U(t - tau) and U(t - 2 tau), which is what that difference measures.
+  "imu"       (not in the thesis): the translational channels from the accelerometer (State.acc, the specific
+              force rotated to NED plus g, over the period U(t - tau) was held), the attitude channels from the
+              gyro's difference as "velocity". Velocity noise sigma_v reaches the differenced acceleration as
+              sigma_v sqrt(2) / tau (0.02 m/s -> 5.7 m/s^2 at 5 ms) and the HPC's and TLUC's extrapolation
+              multiplies it: with SensorNoise() the flown hpc-erlsm left the circle by 13 m; an accelerometer's
+              0.1 m/s^2 does not (docs/compensator-stability.md, "Sensor noise"). The filter that follows
+              (MeasurementFilter) acts on Gamma = acc - F - G U, so the input it is paired with is filtered
+              with it: the synchronised filtering of Smeur et al. (2016). A period without an IMU sample falls
+              back to "velocity" (counted in imu_fallbacks).
 
 inputs: which U(t - tau) goes into G U on the x and y channels.
   "applied"   (flown): U4 = u1 ux, U5 = u1 uy with the attitude the vehicle really had (U_model), so
@@ -31,7 +40,7 @@ import numpy as np
 from offboard.compensators.base import Compensator, StepRecord, channel_mask
 from offboard.model.dynamics import nominal_fg
 
-ACCELERATIONS = ("velocity", "printed", "position")
+ACCELERATIONS = ("velocity", "printed", "position", "imu")
 INPUTS = ("applied", "commanded")
 
 
@@ -47,6 +56,7 @@ class DelayedPerturbation:
         self.inputs = inputs
         self.dt = dt
         self.history: deque[StepRecord] = deque(maxlen=4)
+        self.imu_fallbacks = 0
 
     def reset(self) -> None:
         self.history.clear()
@@ -80,17 +90,24 @@ class DelayedPerturbation:
     def _u(self, rec: StepRecord) -> np.ndarray:
         return rec.U_model if self.inputs == "applied" else rec.U_cmd
 
-    def gamma(self, X: np.ndarray, Xdot: np.ndarray, t: float | None = None) -> np.ndarray | None:
-        """Gamma(t - tau) given the current measurement (taken at time t, if known); None until enough history
-        exists."""
+    def gamma(self, X: np.ndarray, Xdot: np.ndarray, t: float | None = None, acc=None) -> np.ndarray | None:
+        """Gamma(t - tau) given the current measurement (taken at time t, if known; acc: the accelerometer's
+        translational acceleration (..., 3), for acceleration="imu"); None until enough history exists."""
         if not self.ready():
             return None
         h = self.history
         tau = self.dt
         prev = h[-1]
-        if self.acceleration == "velocity":
+        if self.acceleration in ("velocity", "imu"):
             # the mean acceleration over the interval the input was held; the interval as measured (see interval)
-            acc = (Xdot - prev.Xdot) / self.interval(t, prev)
+            measured = (Xdot - prev.Xdot) / self.interval(t, prev)
+            if self.acceleration == "imu":
+                if acc is None:
+                    self.imu_fallbacks += 1
+                else:
+                    measured = np.array(measured, float)
+                    measured[..., 3:6] = acc
+            acc = measured
             gu = prev.G * self._u(prev)
         elif self.acceleration == "printed":
             acc = (h[-1].X - 2.0 * h[-2].X + h[-3].X) / tau**2
@@ -117,8 +134,8 @@ class TimeDelayEstimator(Compensator):
         super().reset()
         self.delayed.reset()
 
-    def estimate(self, t, X, Xdot):
-        g = self.delayed.gamma(X, Xdot, t)
+    def estimate(self, t, X, Xdot, acc=None):
+        g = self.delayed.gamma(X, Xdot, t, acc)
         est = np.zeros(np.shape(X)) if g is None else g * self.mask
         self._signals = {"total": est, "tde": est}
         return est

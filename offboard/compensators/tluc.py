@@ -101,9 +101,9 @@ class ThreeLoopCompensator(Compensator):
         self._eta1 = None
         self._eta2 = None
 
-    def estimate(self, t, X, Xdot):
+    def estimate(self, t, X, Xdot, acc=None):
         shape = np.shape(X)
-        g = self.delayed.gamma(X, Xdot, t)
+        g = self.delayed.gamma(X, Xdot, t, acc)
         if g is None:
             zero = np.zeros(shape)
             self._signals = {"total": zero, "eta1": zero, "eta2": zero, "eta3": zero}

@@ -133,7 +133,10 @@ class SlidingModeStack(Controller):
                 self._pending_integral = None
         omega_r = self.omega_r
         F, G = nominal_fg(X, Xdot, omega_r, self.params)
-        gamma = self.compensator.estimate(state.t, X, Xdot)
+        acc = getattr(state, "acc", None)
+        if acc is not None:
+            acc = np.asarray(acc, float).reshape(X.shape[:-1] + (3,))
+        gamma = self.compensator.estimate(state.t, X, Xdot, acc)
         Xd, Xd_dot, Xd_ddot = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
         U, S, R, U_model = np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6)), np.empty((n, 6))
         u, omega = np.empty((n, 4)), np.empty((n, 4))

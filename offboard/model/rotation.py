@@ -88,6 +88,43 @@ def rotate_body_to_ned_scalar(phi: float, theta: float, psi: float, v: tuple) ->
             -sth * x + sph * cth * y + cph * cth * z)
 
 
+def w_dot_times_rates(angles: np.ndarray, eta_dot: np.ndarray) -> np.ndarray:
+    """d/dt of W(eta) (2.3) times eta_dot: the part of Omega_dot that Euler-angle rates give at eta_ddot = 0, so
+    Omega_dot = W(eta) eta_ddot + w_dot_times_rates(eta, eta_dot). One vehicle (3-vectors)."""
+    phi, th = angles[0], angles[1]
+    dph, dth, dps = eta_dot
+    sph, cph, sth, cth = math.sin(phi), math.cos(phi), math.sin(th), math.cos(th)
+    return np.array([
+        -dps * cth * dth,
+        -dth * sph * dph + dps * (cph * cth * dph - sph * sth * dth),
+        -dth * cph * dph - dps * (sph * cth * dph + cph * sth * dth),
+    ])
+
+
+# --- quaternions (Hamilton, w first as MAVLink sends them, body FRD -> NED) -------------------------------------
+
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """q = q_z(psi) q_y(theta) q_x(phi): the rotation R (2.2), body FRD -> NED."""
+    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
+    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
+    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                     cr * cp * sy - sr * sp * cy])
+
+
+def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a b (Hamilton product)."""
+    a0, a1, a2, a3 = a
+    b0, b1, b2, b3 = b
+    return np.array([a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+                     a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0])
+
+
+def quaternion_conjugate(q: np.ndarray) -> np.ndarray:
+    """The inverse of a unit quaternion."""
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
 def wrap_angle(a):
     """Wrap to [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

@@ -37,7 +37,18 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from offboard.model.rotation import euler_rates_to_body
+from offboard.inner_loop.inversion import (
+    ProducedAcceleration,
+    RateIntegrator,
+    attitude_response,
+    attitude_setpoint,
+    body_acceleration_of_torque,
+    rate_response,
+    rate_setpoint,
+    torque_of_body_acceleration,
+)
+from offboard.inner_loop.model import InnerLoopModel
+from offboard.model.rotation import euler_rates_to_body, quaternion_from_euler
 from offboard.types import Command, ReferenceSample, State
 
 log = logging.getLogger(__name__)
@@ -77,15 +88,6 @@ class SetpointReport:
     hold_reason: str | None = None      # why a hold was sent instead of the command
     clipped: tuple[str, ...] = ()       # fields clipped to their range
     values: dict | None = None          # the normalised values sent
-
-
-def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
-    """q = q_z(psi) q_y(theta) q_x(phi), Hamilton, w first (MAVLink's): the rotation R (2.2), body FRD -> NED."""
-    cr, sr = math.cos(0.5 * phi), math.sin(0.5 * phi)
-    cp, sp = math.cos(0.5 * theta), math.sin(0.5 * theta)
-    cy, sy = math.cos(0.5 * psi), math.sin(0.5 * psi)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy])
 
 
 def _finite(*arrays) -> bool:
@@ -355,6 +357,138 @@ class ArduPilotAttitudeAdapter(PX4AttitudeAdapter):
                 f"as a climb rate. Set GUID_OPTIONS = {v | (1 << GUID_OPTIONS_THRUST_BIT)} and retry.")
 
 
+class InvertedInnerLoop:
+    """The setpoint that makes the autopilot's attitude or rate loop produce the torques of a thesis law, and the
+    torques it is predicted to produce for what was sent (offboard/inner_loop/inversion.py; docs/inner-loop.md).
+
+    The law's u = [u1, u2, u3, u4] (Command.u, within the nominal rotor limits) is the input; its torques become
+    the body acceleration alpha = W tau / I + W_dot eta_dot (2.3), alpha becomes a rate setpoint through the rate
+    P loop inverted, and at the attitude level that rate setpoint becomes an attitude offset through the attitude
+    P loop inverted. `applied_u` is what the model says the vehicle then gives: the sent setpoint through the
+    loops forward (rate limits included) and the lag; the service tells the compensators that input (their
+    Gamma(t - tau) pairs the measured acceleration with it, (3.11) / (4.8))."""
+
+    def __init__(self, model: InnerLoopModel, inertia, dt: float):
+        self.dt = float(dt)
+        self.inertia = np.asarray(inertia, float).reshape(3)
+        self.set_model(model)
+
+    def set_model(self, model: InnerLoopModel) -> None:
+        """Fly another model from the next period on (an identified one replacing the parameters' guess)."""
+        self.model = model
+        self.produced = ProducedAcceleration(model.lag, self.dt)
+        self.integrator = RateIntegrator()
+
+    def rate_setpoint(self, u, X, Xdot):
+        """(body rates now, the rate setpoint whose PI loop gives the law's torques, which axes were clipped)."""
+        angles, eta_dot = X[0:3], Xdot[0:3]
+        omega = euler_rates_to_body(angles, eta_dot)
+        alpha = body_acceleration_of_torque(angles, eta_dot, u[1:4], self.inertia)
+        rates, clipped = rate_setpoint(self.model, omega, alpha - self.integrator.value)
+        return omega, rates, clipped
+
+    def flown(self, X, Xdot, omega, rates_flown) -> np.ndarray:
+        """What the autopilot gives for the rate setpoint it flies (after its attitude loop, at the attitude level):
+        the torques through the PI loop and the lag; then its integrator moves on."""
+        model = self.model
+        alpha = rate_response(model, omega, rates_flown) + self.integrator.value
+        self.integrator.step(model, omega, rates_flown, self.dt)
+        return torque_of_body_acceleration(X[0:3], Xdot[0:3], self.produced(alpha), self.inertia)
+
+
+class RateAdapter(PX4AttitudeAdapter):
+    """SET_ATTITUDE_TARGET with the attitude ignored (type_mask 128): body rates and collective thrust, for PX4
+    (offboard body-rate control), ArduPilot (GUIDED, input_rate_bf_roll_pitch_yaw) and the built-in sim. The
+    rates are the law's torques through the inverted rate loop (InvertedInnerLoop); thrust = clip(u1 / (m g) *
+    hover, 0, 1) of the law's mixed u1 (the torques are flown too, so the collective is the one the stack's mixer
+    left beside them)."""
+
+    level = "rate"
+    MASK = M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+
+    def __init__(self, mass: float, hover_thrust: float, *, model, inertia, dt: float, **kw):
+        kw.setdefault("thrust_source", "mixed")
+        super().__init__(mass, hover_thrust, **kw)
+        self.inner = InvertedInnerLoop(model, inertia, dt)
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, float], mass: float, **kw):
+        cls.check(params)
+        return cls(mass, _param(params, cls.HOVER_PARAM), **kw)
+
+    def _state_for(self, state):
+        X, Xd = self._state_row(state)
+        if X is None or not _finite(X, Xd):
+            raise _Hold("no finite state to invert the inner loop at")
+        return X, Xd
+
+    def _build(self, cmd, state, ref):
+        cmd = _need_command(cmd)
+        X, Xd = self._state_for(state)
+        u = self._row(cmd.u, 4)
+        if not _finite(u):
+            raise _Hold("non-finite thrust/torque command")
+        omega, rates, rclip = self.inner.rate_setpoint(u, X, Xd)
+        if not (_finite(rates) and np.all(np.abs(rates) <= MAX_BODY_RATE)):
+            raise _Hold("body-rate setpoint beyond the setpoint limits")
+        thrust, tclip = self.thrust(self.collective(cmd))
+        msg = M.MAVLink_set_attitude_target_message(self.time_boot_ms(), self.target_system, self.target_component,
+                                                    self.MASK, [1.0, 0.0, 0.0, 0.0], float(rates[0]),
+                                                    float(rates[1]), float(rates[2]), thrust)
+        tau = self.inner.flown(X, Xd, omega, rates)
+        applied = np.array([thrust / self.hover_thrust * self.mass * self.g, *tau])
+        clipped = tuple(n for n, c in zip(("roll_rate", "pitch_rate", "yaw_rate"), rclip, strict=True) if c)
+        return [msg], SetpointReport("rate", None, clipped + (("thrust",) if tclip else ()),
+                                     {"body_rates": rates, "thrust": thrust, "type_mask": self.MASK,
+                                      "applied_u": applied})
+
+
+class ArduPilotRateAdapter(RateAdapter):
+    """RateAdapter with MOT_THST_HOVER and ArduPilot's GUID_OPTIONS bit 3 check (ArduPilotAttitudeAdapter)."""
+
+    HOVER_PARAM = "MOT_THST_HOVER"
+    required_params = ArduPilotAttitudeAdapter.required_params
+    param_changes = ArduPilotAttitudeAdapter.param_changes
+    check = ArduPilotAttitudeAdapter.check
+
+
+class InvertedAttitudeMixin:
+    """The attitude level flown through the inverted attitude and rate loops (attitude_law="inverted"): the
+    quaternion sent is the attitude offset from the measured one whose attitude P loop asks for the rate setpoint
+    whose rate P loop gives the law's torques (InvertedInnerLoop). The autopilot flies the thesis law's torques,
+    compensator included, through its own loops."""
+
+    def _build(self, cmd, state, ref):
+        cmd = _need_command(cmd)
+        X, Xd = RateAdapter._state_for(self, state)
+        u = self._row(cmd.u, 4)
+        if not _finite(u):
+            raise _Hold("non-finite thrust/torque command")
+        model = self.inner.model
+        omega, rates, rclip = self.inner.rate_setpoint(u, X, Xd)
+        q, limited = attitude_setpoint(model, X[0:3], rates)
+        if not _finite(q):
+            raise _Hold("non-finite attitude setpoint")
+        thrust, tclip = self.thrust(self.collective(cmd))
+        msg = M.MAVLink_set_attitude_target_message(self.time_boot_ms(), self.target_system, self.target_component,
+                                                    MASK_RATES_IGNORED, [float(x) for x in q], 0.0, 0.0, 0.0, thrust)
+        tau = self.inner.flown(X, Xd, omega, attitude_response(model, X[0:3], q))
+        applied = np.array([thrust / self.hover_thrust * self.mass * self.g, *tau])
+        clipped = tuple(n for n, c in zip(("roll_rate", "pitch_rate", "yaw_rate"), rclip, strict=True) if c)
+        clipped += (("attitude_step",) if limited else ()) + (("thrust",) if tclip else ())
+        return [msg], SetpointReport("attitude", None, clipped, {"q": q, "thrust": thrust, "body_rates": rates,
+                                                                 "type_mask": MASK_RATES_IGNORED,
+                                                                 "applied_u": applied})
+
+
+class PX4InvertedAttitudeAdapter(InvertedAttitudeMixin, RateAdapter):
+    level = "attitude"
+
+
+class ArduPilotInvertedAttitudeAdapter(InvertedAttitudeMixin, ArduPilotRateAdapter):
+    level = "attitude"
+
+
 class PositionAdapter(Adapter):
     """SET_POSITION_TARGET_LOCAL_NED from the ReferenceSample (the autopilot's own cascade as a baseline):
     position, velocity, acceleration (as feed-forward), yaw and yaw rate. type_mask 0 (everything used), or
@@ -385,4 +519,6 @@ class PositionAdapter(Adapter):
 
 
 ADAPTERS = {"torque": TorqueAdapter, "px4-attitude": PX4AttitudeAdapter, "ardupilot-attitude": ArduPilotAttitudeAdapter,
-            "position": PositionAdapter}
+            "px4-attitude-inverted": PX4InvertedAttitudeAdapter,
+            "ardupilot-attitude-inverted": ArduPilotInvertedAttitudeAdapter, "px4-rate": RateAdapter,
+            "ardupilot-rate": ArduPilotRateAdapter, "position": PositionAdapter}

@@ -16,7 +16,9 @@ from offboard.references.base import Reference
 from offboard.service.liftoff import GROUND_MODES
 from offboard.service.watchdog import WatchdogConfig
 
-LEVELS = ("auto", "torque", "attitude", "position")
+LEVELS = ("auto", "torque", "attitude", "rate", "position")
+ATTITUDE_LAWS = ("inverted", "desired")
+ACCELERATIONS = ("imu", "differenced")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
 
 
@@ -35,6 +37,9 @@ class ServiceConfig:
     vehicle: str | Path | Vehicle = "rolling-spider"   # built-in name or TOML file (what the controller models)
     rate: float = 200.0                    # Hz, loop rate (up to 1 kHz)
     level: str = "auto"                    # auto: torque on the built-in sim, attitude on PX4 / ArduPilot
+    attitude_law: str = "inverted"         # the attitude level: "inverted" flies the law's torques through the
+                                           # autopilot's loops inverted (offboard/inner_loop); "desired" sends the
+                                           # law's desired attitude for the autopilot to track (its torques unused)
     name: str = "v1"                       # the vehicle's name in the zenoh key space
     sysid: int | None = None               # None: the first vehicle heard
     lockstep: bool = False
@@ -48,6 +53,9 @@ class ServiceConfig:
     switch: str = "auto"                   # the sliding laws' switching function (switches.flown_switch): auto =
                                            # tanh(S / 0.05) on the Ch. 3 / 4 stacks, the printed law on the others
     controller_options: dict = field(default_factory=dict)   # builder overrides; a "switch" here wins
+    acceleration: str = "imu"              # the compensators' measured translational acceleration: "imu" from the
+                                           # vehicle's accelerometer (HIGHRES_IMU), "differenced" from the velocity
+                                           # (docs/compensator-stability.md, "Sensor noise")
     watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
     telemetry: bool = True
     zenoh_connect: str | None = None
@@ -72,6 +80,10 @@ class ServiceConfig:
             raise ConfigError(f"--rate must lie in 1..1000 Hz (got {self.rate!r})")
         if self.level not in LEVELS:
             raise ConfigError(f"--level must be one of {', '.join(LEVELS)} (got {self.level!r})")
+        if self.attitude_law not in ATTITUDE_LAWS:
+            raise ConfigError(f"--attitude-law must be one of {', '.join(ATTITUDE_LAWS)} (got {self.attitude_law!r})")
+        if self.acceleration not in ACCELERATIONS:
+            raise ConfigError(f"--acceleration must be one of {', '.join(ACCELERATIONS)} (got {self.acceleration!r})")
         if self.controller not in available():
             raise ConfigError(f"unknown controller {self.controller!r}; known: {', '.join(available())}")
         if self.switch not in SWITCH_CHOICES:

@@ -12,16 +12,29 @@ from gcs.commands import CommandClient, CommandError, CommandTimeout
 from gcs.link import M as mavlink2
 from gcs.modes import autopilot_for
 from gcs.params import ParamClient, ParamError
+from offboard.inner_loop.model import InnerLoopError, InnerLoopModel
 from offboard.service.adapters import (
     AdapterConfigError,
     ArduPilotAttitudeAdapter,
+    ArduPilotInvertedAttitudeAdapter,
+    ArduPilotRateAdapter,
     PositionAdapter,
     PX4AttitudeAdapter,
+    PX4InvertedAttitudeAdapter,
+    RateAdapter,
     TorqueAdapter,
 )
 from offboard.service.config import ConfigError, ServiceError
 
 SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
+_AXES = ("ROLL", "PITCH", "YAW")
+PX4_LOOP_PARAMS = tuple(f"MC_{a}_P" for a in _AXES) + tuple(f"MC_{a}RATE_{k}" for a in _AXES
+                                                            for k in ("P", "I", "FF", "K", "MAX")) + (
+    "MC_RR_INT_LIM", "MC_PR_INT_LIM", "MC_YR_INT_LIM")
+SIM_LOOP_PARAMS = tuple(n for n in PX4_LOOP_PARAMS if not n.endswith("_K")) + ("SIM_MOT_TC",)
+ARDUPILOT_LOOP_PARAMS = tuple(f"ATC_ANG_{a}_P" for a in ("RLL", "PIT", "YAW")) + tuple(
+    f"ATC_RAT_{a}_{k}" for a in ("RLL", "PIT", "YAW") for k in ("P", "I", "IMAX", "FF")) + tuple(
+    f"ATC_RATE_{a}_MAX" for a in ("R", "P", "Y"))
 UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                   mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink2.MAVLINK_MSG_ID_ALTITUDE)
 
@@ -68,8 +81,15 @@ def make_adapter(svc):
                 raise ConfigError("the torque level needs the built-in simulated vehicle (SIM_TQ_MAX_* "
                                   "parameters); a real autopilot flies --level attitude")
             adapter = TorqueAdapter.from_params(svc.params, target=target, clock=clock)
-        elif level == "attitude":
-            cls = ArduPilotAttitudeAdapter if kind == "ardupilot" else PX4AttitudeAdapter
+        elif level in ("attitude", "rate"):
+            ardu = kind == "ardupilot"
+            inverted = level == "rate" or cfg.attitude_law == "inverted"
+            if level == "rate":
+                cls = ArduPilotRateAdapter if ardu else RateAdapter
+            elif inverted:
+                cls = ArduPilotInvertedAttitudeAdapter if ardu else PX4InvertedAttitudeAdapter
+            else:
+                cls = ArduPilotAttitudeAdapter if ardu else PX4AttitudeAdapter
             values = {n: svc.paramc.get(n) for n in cls.required_params()}
             if kind == "ardupilot":
                 for n, v in ArduPilotAttitudeAdapter.param_changes(values).items():
@@ -78,8 +98,13 @@ def make_adapter(svc):
                     svc.event(f"set {n} = {v} (ArduPilot reads SET_ATTITUDE_TARGET thrust as thrust only "
                               "with GUID_OPTIONS bit 3)")
             svc.params.update(values)
+            extra = {}
+            if inverted:
+                v = svc.vehicle
+                svc.inner_loop = inner_loop_model(svc)
+                extra = {"model": svc.inner_loop, "inertia": (v.ix, v.iy, v.iz), "dt": 1.0 / float(cfg.rate)}
             adapter = cls.from_params(svc.params, mass=svc.vehicle.mass, g=svc.vehicle.g, target=target,
-                                      clock=clock)
+                                      clock=clock, **extra)
         else:
             adapter = PositionAdapter(target=target, clock=clock)
     except AdapterConfigError as exc:
@@ -88,6 +113,33 @@ def make_adapter(svc):
         raise ServiceError(f"reading the vehicle's parameters failed: {exc}") from None
     svc.level = level
     return adapter
+
+
+def inner_loop_model(svc) -> InnerLoopModel:
+    """The autopilot's attitude and rate loops from its parameters (the sim's MC_* and SIM_MOT_TC, PX4's MC_*,
+    ArduPilot's ATC_*), or, when they cannot be read, InnerLoopModel.default with a warning (the identified model
+    replaces it in flight: offboard/inner_loop/identify.py)."""
+    kind, v = svc.autopilot.kind, svc.vehicle
+    names = {"sim": SIM_LOOP_PARAMS, "px4": PX4_LOOP_PARAMS, "ardupilot": ARDUPILOT_LOOP_PARAMS}.get(kind, ())
+    values, missing = {}, []
+    for n in names:
+        try:
+            values[n] = svc.paramc.get(n, timeout=0.5, retries=1)
+        except ParamError:
+            missing.append(n)
+    try:
+        if kind == "sim":
+            model = InnerLoopModel.from_sim(values, v, lag=float(values.get("SIM_MOT_TC", 0.0)))
+        elif kind == "ardupilot":
+            model = InnerLoopModel.from_ardupilot(values, v)
+        else:
+            model = InnerLoopModel.from_px4(values, v)
+    except InnerLoopError as exc:
+        model = InnerLoopModel.default(v)
+        svc.event(f"the autopilot's loop gains could not be read ({exc}): flying {model.origin} until the loops "
+                  "are identified in flight", "warning")
+    svc.params.update(values)
+    return model
 
 
 def reports_applied(svc) -> bool:
@@ -105,9 +157,11 @@ def request_streams(svc) -> None:
             (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED))
     if reports_applied(svc) and svc.config.measurement_sync:
         used += (mavlink2.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET,)
+    if svc.reads_imu:
+        used += (mavlink2.MAVLINK_MSG_ID_HIGHRES_IMU,)
     unused = [m for m in (mavlink2.MAVLINK_MSG_ID_ODOMETRY, mavlink2.MAVLINK_MSG_ID_ATTITUDE,
                           mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED) if m not in used]
-    unused += UNUSED_STREAMS
+    unused += [m for m in UNUSED_STREAMS if m not in used]
     for mid in used:
         try:
             svc.mav.set_message_interval(mid, hz, timeout=0.5)

@@ -147,7 +147,9 @@ def blend(a: Command, b: Command, w: float) -> Command:
 def adapter_level(adapter) -> str:
     """The setpoint level an adapter's last report says it flew (for telemetry)."""
     lv = adapter.level
-    return "torque" if lv == "actuator" else ("position" if lv.startswith("hold") or lv == "position" else "attitude")
+    if lv == "actuator":
+        return "torque"
+    return "position" if lv.startswith("hold") or lv == "position" else lv
 
 
 class ControlPeriod:
@@ -243,12 +245,19 @@ class ControlPeriod:
                 self.ctl_vt = vt
                 if flying:
                     self._correct_applied(vt, m.applied)
-                cmd = self._control(t, State(vt, st.X, st.Xdot), ref)
+                cmd = self._control(t, State(vt, st.X, st.Xdot, st.acc), ref)
             else:
                 cmd = self._control(t, st, ref)
             if mark is not None:
                 mark("controller")
             msgs = adapter.setpoint(cmd, st, ref)
+            applied = (adapter.report.values or {}).get("applied_u")
+            if applied is not None:
+                # the inner loop inverted (attitude, rate levels): the torques the model says the autopilot gives
+                # for what was sent, rate limits and lag included, are the input Gamma(t - tau) pairs with
+                self.controller.applied_input(applied)
+                if self.switch is not None:
+                    self.switch.old.applied_input(applied)
             clipped = bool(getattr(adapter.report, "clipped", ()))
             err = float(np.linalg.norm(st.X[3:6] - ref.pos))
             v2 = self.watchdog.check_command(t, cmd, clipped, err) if flying else None

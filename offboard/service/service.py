@@ -83,7 +83,8 @@ class OffboardService(Actions):
             watchdog=Watchdog(config.watchdog, self.period), ground_compensator=config.ground_compensator,
             liftoff_height=config.liftoff_height, keep_log=config.keep_log)
         self.on_event = on_event
-        self.assembler = StateAssembler(system=config.sysid)
+        self.assembler = StateAssembler(system=config.sysid, read_imu=self.reads_imu, g=self.vehicle.g,
+                                        imu_max_skew=0.5 * self.period)
         self._state_lock = threading.Lock()
         self.events: deque = deque(maxlen=500)
         self.link: Link | None = None
@@ -91,6 +92,7 @@ class OffboardService(Actions):
         self.autopilot: Autopilot | None = None
         self.params: dict = {}
         self.level = ""
+        self.inner_loop = None               # InnerLoopModel flown at the inverted attitude and the rate levels
         self.link_ok = False
         self.publisher: Publisher | None = Publisher(self) if config.telemetry else None
         self._t_att: float | None = None
@@ -146,6 +148,12 @@ class OffboardService(Actions):
         """The builder overrides stack `name` is flown with: the flown switch, then controller_options."""
         return flown_options(name, self.config.switch, self.config.controller_options)
 
+    @property
+    def reads_imu(self) -> bool:
+        """The compensators take their translational acceleration from the vehicle's accelerometer (any stack this
+        service flies or switches to): HIGHRES_IMU is streamed at the loop rate and read into State.acc."""
+        return self.config.acceleration == "imu"
+
     def _build_controller(self, name: str):
         try:
             ctrl = make_controller(name, self.vehicle, dt=self.period, **self.controller_options(name))
@@ -153,6 +161,9 @@ class OffboardService(Actions):
             raise ConfigError(str(exc)) from None
         except TypeError as exc:
             raise ConfigError(f"controller {name!r}: {exc}") from None
+        comp = getattr(ctrl, "compensator", None)
+        if self.config.acceleration == "imu" and comp is not None:
+            comp.read_accelerometer()
         # warm up: the first step loads the compiled kernels (about 10 ms) and must not land in the loop
         ctrl.step(State(0.0, np.zeros(6), np.zeros(6)), FlightPlan.hold(0.0, np.zeros(3)).sample(0.0))
         ctrl.reset()
@@ -210,6 +221,7 @@ class OffboardService(Actions):
                    f"{cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
         self.link.subscribe(("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"), self._on_state, sysid=self.sysid)
         self.link.subscribe(("SYS_STATUS",), self._on_sys_status, sysid=self.sysid)
+        self.link.subscribe(("HIGHRES_IMU",), self._on_imu, sysid=self.sysid)
         if reports_applied(self) and cfg.measurement_sync:
             self.link.subscribe(("ACTUATOR_CONTROL_TARGET",), self._on_applied, sysid=self.sysid)
         request_streams(self)
@@ -300,6 +312,10 @@ class OffboardService(Actions):
             self._measured.set()
         if self.config.lockstep and kind == "ODOMETRY" and (used or msg.get_srcSystem() == self.sysid):
             self._lockstep_period(msg.time_usec)      # a rejected ODOMETRY still answers a setpoint
+
+    def _on_imu(self, msg) -> None:
+        with self._state_lock:
+            self.assembler.update(msg, self.clock.now())
 
     def _on_sys_status(self, msg) -> None:
         rem = msg.battery_remaining                  # %, -1 unknown

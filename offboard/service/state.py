@@ -1,7 +1,7 @@
 """The thesis state X = [phi, theta, psi, x, y, z], Xdot from the autopilot's telemetry (pymavlink messages).
 
     sa = StateAssembler(system=1)
-    sa.update(msg, t_received)              # ATTITUDE, LOCAL_POSITION_NED or ODOMETRY; others are ignored
+    sa.update(msg, t_received)              # ATTITUDE, LOCAL_POSITION_NED, ODOMETRY, HIGHRES_IMU; others ignored
     st = sa.state(now)                      # State(t, X, Xdot) or None until both sources have arrived
     sa.age(now) -> {"attitude": s, "position": s};  sa.stale(now, max_age) -> True: fall back to hold
     sa.used_arrival                         # arrival time of the newest message in the last state(): latency
@@ -12,6 +12,10 @@ timestamp:
   Euler rates of Xdot come from the body rates through (3.30): offboard.model.rotation.body_to_euler_rates.
 - position: LOCAL_POSITION_NED (x, y, z, vx, vy, vz, NED) or ODOMETRY's pose and velocity (a velocity in
   MAV_FRAME_BODY_FRD, as PX4 sends it, is rotated to NED with R of (2.2)).
+- imu (optional, read with read_imu=True): HIGHRES_IMU's specific force f (FRD). State.acc is then the measured
+  translational acceleration R(phi, theta, psi) f + g e3 (2.2), when the IMU sample's vehicle time is within
+  imu_max_skew s of the attitude it is rotated with (the service: half a period, so that it is the same
+  vehicle step); otherwise None (counted in .imu_missing).
 The yaw is unwrapped (continuous across +-pi) so that differences of psi (the compensators' delayed
 estimates) never see a 2 pi jump. A message with a non-finite field is dropped (counted in .rejected);
 one whose vehicle timestamp is older than the last one of the same message kind and source by less than
@@ -67,10 +71,16 @@ def euler_from_quaternion(q) -> np.ndarray:
 class StateAssembler:
     """Builds State(t, X, Xdot) from the newest ATTITUDE / LOCAL_POSITION_NED / ODOMETRY; see the module doc."""
 
-    def __init__(self, system: int | None = None, *, use_odometry: bool = True, unwrap_yaw: bool = True):
+    def __init__(self, system: int | None = None, *, use_odometry: bool = True, unwrap_yaw: bool = True,
+                 read_imu: bool = False, g: float = 9.80665, imu_max_skew: float = 0.0025):
         self.system = system
         self.use_odometry = use_odometry
         self.unwrap_yaw = unwrap_yaw
+        self.read_imu = read_imu
+        self.g = float(g)
+        self.imu_max_skew = float(imu_max_skew)
+        self.imu: Sample | None = None
+        self.imu_missing = 0
         self.sources: dict[str, Sample | None] = dict.fromkeys(SOURCES)
         self.rejected = 0
         self.out_of_order = 0
@@ -82,16 +92,26 @@ class StateAssembler:
         self._last_vt: dict[tuple[str, str], float] = {}
 
     def reset(self) -> None:
-        self.__init__(self.system, use_odometry=self.use_odometry, unwrap_yaw=self.unwrap_yaw)
+        self.__init__(self.system, use_odometry=self.use_odometry, unwrap_yaw=self.unwrap_yaw,
+                      read_imu=self.read_imu, g=self.g, imu_max_skew=self.imu_max_skew)
 
     # --- input --------------------------------------------------------------------------------------------
     def update(self, msg, t_received: float) -> bool:
         """Take one pymavlink message received at t_received (caller's clock). True if it was used."""
         kind = msg.get_type()
-        if kind not in ("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"):
+        if kind not in ("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY", "HIGHRES_IMU"):
             return False
         if self.system is not None and msg.get_srcSystem() != self.system:
             return False
+        if kind == "HIGHRES_IMU":
+            if not self.read_imu:
+                return False
+            vals = [msg.xacc, msg.yacc, msg.zacc]
+            if not _all_finite(vals):
+                self.rejected += 1
+                return False
+            self.imu = Sample(vals, float(t_received), msg.time_usec * 1e-6, kind)
+            return True
         if kind == "ATTITUDE":
             vals = [msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed]
             return self._take("attitude", vals, t_received, msg.time_boot_ms * 1e-3, kind)
@@ -164,7 +184,17 @@ class StateAssembler:
         Xdot = np.array([rates[0], rates[1], rates[2], b[3], b[4], b[5]])
         self.used_arrival = max(att.received, pos.received)
         self.used_oldest_arrival = min(att.received, pos.received)
-        return State(float(now if t is None else t), X, Xdot)
+        acc = None
+        imu = self.imu
+        if not self.read_imu:
+            pass
+        elif imu is None or abs(att.vehicle_time - imu.vehicle_time) > self.imu_max_skew:
+            self.imu_missing += 1
+        else:
+            f = imu.values
+            ax, ay, az = rotate_body_to_ned_scalar(a[0], a[1], a[2], (f[0], f[1], f[2]))   # (2.2)
+            acc = np.array([ax, ay, az + self.g])
+        return State(float(now if t is None else t), X, Xdot, acc)
 
     def measured_at(self) -> float:
         """The vehicle's time (s) of the older of the two samples a state() is built from (-inf before both):

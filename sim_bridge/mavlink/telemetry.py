@@ -31,12 +31,12 @@ DEFAULT_RATES: dict[int, float] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     M.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
     M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 2.0,
+    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,          # before the state: a client pairing it with ATTITUDE has it first
     M.MAVLINK_MSG_ID_ATTITUDE: 50.0,
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 50.0,
     M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 50.0,
     M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    M.MAVLINK_MSG_ID_HIGHRES_IMU: 50.0,
     M.MAVLINK_MSG_ID_ODOMETRY: 50.0,
     M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
     M.MAVLINK_MSG_ID_ALTITUDE: 10.0,
@@ -257,7 +257,7 @@ class Telemetry:
 
     def highres_imu(self):
         v = self.v
-        f = v.specific_force()
+        f = v.imu_accel                          # the accelerometer, with SIM_NOISE_ACC when noise is on
         w = v.body_rates
         s = v.truth
         mag = rotation_matrix(s[0], s[1], s[2]).T @ MAG_FIELD_NED
