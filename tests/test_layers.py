@@ -16,7 +16,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("gcs", "sim_bridge", "web", "offboard")
-CORE = ("offboard.model", "offboard.controllers", "offboard.compensators", "offboard.estimators",
+CORE = ("offboard.model", "offboard.controllers", "offboard.compensators", "offboard.estimators", "offboard.inner_loop",
         "offboard.references", "offboard.types", "offboard.numba_cache")
 SERVICE = ("offboard.service",)
 ALLOWED = {

@@ -8,7 +8,10 @@ the flown form's 10 Hz filter on Gamma(t - tau) (hpc.SOUND_FILTER_HZ) keeps it w
 stability.md, "Timing slips"). These flights keep the printed Sign (switch="sign"), the law the filter was found
 with, and fly without the service's measurement sync and with the compensator running from the ground
 (ground_compensator="run"), as the hover harness (tests/test_adapters.py) and the filter's first study did: the
-sync corrects these slips itself (tests/test_measurement_sync.py), so with it neither form shows them."""
+sync corrects these slips itself (tests/test_measurement_sync.py), so with it neither form shows them. They
+difference the measured velocity (acceleration="differenced"), where a slip misplaces the interval; read from
+the accelerometer (acceleration="imu", the service's default) three of the four leave even the unfiltered HPC
+within 2 mm (test_the_accelerometer_rides_out_most_slips_and_the_filter_the_rest)."""
 
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ from offboard.virtual import Timing, hover_fails, takeoff_hover
 
 SIGN = {"switch": "sign"}
 HOVER_S = 0.5       # the hover window after the 2.5 s climb (the test's bounds: z RMS 2 cm, max 5 cm, 10 cm off)
-HARNESS = {"measurement_sync": False, "ground_compensator": "run"}
+HARNESS = {"measurement_sync": False, "ground_compensator": "run", "acceleration": "differenced"}
 
 
 def test_the_flown_form_filters_and_the_printed_form_does_not():
@@ -48,6 +51,24 @@ def test_one_slip_at_liftoff(slip):
     unfiltered = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, timing=timing,
                                controller_options={"filter_hz": None, **SIGN}, **HARNESS)
     assert unfiltered["h_max"] > 0.10, unfiltered
+
+
+# the unfiltered HPC with the accelerometer, measured sideways (2026-12-21): 0.12, 0.20, 85.6, 0.18 cm
+IMU_UNFILTERED_OFF = [False, False, True, False]
+
+
+@pytest.mark.parametrize(("slip", "still_off"), list(zip(SLIPS, IMU_UNFILTERED_OFF, strict=True)))
+def test_the_accelerometer_rides_out_most_slips_and_the_filter_the_rest(slip, still_off):
+    """The translational Gamma(t - tau) from the accelerometer (tde.py, "imu") is the acceleration of the period
+    the vehicle really flew, whatever the service's timing: three of the four slips no longer kick the unfiltered
+    HPC sideways. The attitude channels still difference the gyro, and the fourth slip lands there: the flown
+    form's filter is still what rides it out."""
+    kw = {**HARNESS, "acceleration": "imu"}
+    unfiltered = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, timing=Timing(slips=(slip,)),
+                               controller_options={"filter_hz": None, **SIGN}, **kw)
+    assert (unfiltered["h_max"] > 0.10) == still_off, unfiltered
+    flown = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, timing=Timing(slips=(slip,)), controller_options=SIGN, **kw)
+    assert not hover_fails(flown) and flown["h_max"] < 0.01, flown
 
 
 def test_no_slip_takes_off_the_same_with_and_without_the_filter():

@@ -363,7 +363,7 @@ def _spider_dict() -> dict:
 
 
 def test_load_vehicle_builtins():
-    assert builtin_vehicles() == ["quad-1.83kg", "rolling-spider"]
+    assert builtin_vehicles() == ["arducopter-sitl", "quad-1.83kg", "rolling-spider"]
     s = load_vehicle("rolling-spider")
     assert (s.mass, s.ix, s.iy, s.iz, s.arm, s.configuration) == (0.068, 0.0686e-3, 0.0920e-3, 0.1366e-3, 0.1, "x")
     q = load_vehicle("quad-1.83kg")

@@ -241,12 +241,13 @@ def test_lost_measurements_cost_hpc_a_period_not_the_vehicle(sync):
     sync, the thesis's arithmetic is flown (the printed Sign switch and the unfiltered HPC, filter_hz=None): the
     flown form's 10 Hz filter on Gamma(t - tau) passes only 27 % of such a spike, and the flown tanh switch with
     the unfiltered HPC flew it at 0.5 mm without sync (2026-12-21): what the sync buys the flown form is not
-    shown here."""
+    shown here. It differences the measured velocity (acceleration="differenced"), the pairing the sync is for;
+    from the accelerometer the lost period costs the position nothing without the sync either."""
     world = VirtualWorld()
     try:
         svc = world.service(ServiceConfig(controller="hpc-erlsm", telemetry=False, measurement_sync=sync,
-                                          controller_options={} if sync else {"filter_hz": None, "switch": "sign"}),
-                            start=False)
+                                          controller_options={} if sync else {"filter_hz": None, "switch": "sign"},
+                                          acceleration="differenced"), start=False)
         svc.start()
         svc.link.add_rx_filter(_drop_every_20th_measurement)
         r = fly_mission(svc, "circle", duration=8.0, ready_timeout=30.0, say=lambda m: None)
