@@ -21,7 +21,7 @@ from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priori
 from offboard.controllers.switches import SWITCH_CHOICES
 from offboard.service.config import ATTITUDE_LAWS, LEVELS
 from offboard.service.liftoff import GROUND_MODES
-from offboard.trial import AXES, loop_stats
+from offboard.trial import AXES, compare_entries, loop_stats
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -125,7 +125,12 @@ def _preflight(args):
     from offboard.model.vehicle import load_vehicle
     from offboard.service import ConfigError, load_mission
 
-    names = [args.controller] if not getattr(args, "compare", None) else args.compare.split(",")
+    names = [args.controller]
+    if getattr(args, "compare", None):
+        try:
+            names = [name for _label, name, _level in compare_entries(args.compare, args.level)]
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
     for n in names:
         if n not in available():
             raise ConfigError(f"unknown controller {n!r}; known: {', '.join(available())}")
@@ -281,7 +286,9 @@ def trial_main(argv) -> int:
                     "real time (docs/offboard-service.md, 'Trials').")
     ap.add_argument("--mission", default="circle", metavar="NAME|FILE", help="default circle (the Ch. 3 circle)")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="mission seconds (default: its own)")
-    ap.add_argument("--compare", default=None, metavar="A,B,...", help="fly several stacks on the same seed")
+    ap.add_argument("--compare", default=None, metavar="A,B,...",
+                    help="fly several stacks on the same seed; an entry STACK@LEVEL flies that level (e.g. "
+                         "hpc-erlsm@rate), 'autopilot' the autopilot's own position controller on the same reference")
     clock = ap.add_mutually_exclusive_group()
     clock.add_argument("--lockstep", action="store_true",
                        help="over UDP against `quadstation sim --lockstep` (simulated time advances one period per "
@@ -314,20 +321,26 @@ def trial_main(argv) -> int:
     except (ConfigError, PerturbationError) as exc:
         print(f"quadstation trial: {exc}", file=sys.stderr)
         return EXIT_CONFIG
-    stacks = args.compare.split(",") if args.compare else [args.controller]
+    try:
+        entries = (compare_entries(args.compare, args.level) if args.compare
+                   else [(args.controller, args.controller, args.level)])
+    except ValueError as exc:
+        print(f"quadstation trial: {exc}", file=sys.stderr)
+        return EXIT_CONFIG
     say = _say(args.quiet)
     results = []
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, _on_sigint)
     try:
-        for name in stacks:
-            say(f"--- {name} ---")
+        for label, name, level in entries:
+            say(f"--- {label} ---")
             res = run_trial(name, args.mission, mode=mode, duration=args.duration, perturbations=perturbations,
-                            seed=args.seed, vehicle=args.vehicle, rate=args.rate, level=args.level, timing=timing,
+                            seed=args.seed, vehicle=args.vehicle, rate=args.rate, level=level, timing=timing,
                             telemetry=args.telemetry, zenoh_connect=args.zenoh_connect, offline=args.offline,
                             name=args.name, realtime_priority=args.realtime_priority, switch=args.switch,
                             service_options={"ground_compensator": args.ground_compensator,
                                              "attitude_law": args.attitude_law}, say=say)
+            res["label"] = label
             results.append(res)
     except (ConfigError, ServiceError) as exc:
         return _failure("trial", exc)
@@ -371,19 +384,20 @@ def _timing(items: list[str]):
 
 def print_trial_table(results, args, mode: str) -> None:
     print(f"\nRMS error over the mission ({args.mission}, {mode}), position m, attitude rad")
-    print(f"{'controller':16s} {'x':>9s}  {'y':>9s}  {'z':>9s}   {'phi':>8s}  {'theta':>8s}  {'psi':>8s}  "
-          f"{'wall s':>7s}  result")
+    print(f"{'controller':20s} {'x':>9s}  {'y':>9s}  {'z':>9s}   {'phi':>8s}  {'theta':>8s}  {'psi':>8s}  "
+          f"{'max m':>7s}  {'wall s':>7s}  result")
     for r in results:
         rms = [r["rms"][a] for a in AXES]
-        print(f"{r['controller']:16s} {_rms_row(rms)}  {r['wall_s']:7.2f}  "
+        label = r.get("label", r["controller"])
+        print(f"{label:20s} {_rms_row(rms)}  {r['max_position_error_m']:7.4f}  {r['wall_s']:7.2f}  "
               f"{'ok' if r['completed'] else 'FAILED: ' + r['reason']}")
         twin = r.get("virtual")
         if twin:
             vrms = [twin["rms"][a] for a in AXES]
-            print(f"{'  virtual':16s} {_rms_row(vrms)}  {twin['wall_s']:7.2f}  "
+            print(f"{'  virtual':20s} {_rms_row(vrms)}  {twin['max_position_error_m']:7.4f}  {twin['wall_s']:7.2f}  "
                   f"{'identical' if twin['identical'] else 'DIFFERS (a bug: the same period on the same messages)'}")
         off = r.get("offline")
         if off:
             orms = [off["rms"][a] for a in AXES]
-            print(f"{'  offline':16s} {_rms_row(orms)}  {off['wall_s']:7.2f}  "
+            print(f"{'  offline':20s} {_rms_row(orms)}  {'':7s}  {off['wall_s']:7.2f}  "
                   f"{'agrees' if off['agrees'] else 'differs'} (|d| <= {off['tolerance_text']})")

@@ -30,6 +30,30 @@ AGREE_ABS = 1e-3         # m (position), rad (attitude)
 AGREE_REL = 0.25         # of the offline RMS
 
 
+AUTOPILOT = "autopilot"     # the --compare entry that flies the autopilot's own cascade (the position level)
+
+
+def compare_entries(text: str, level: str = "auto") -> list[tuple[str, str, str]]:
+    """`--compare` as (label, controller, level): each entry STACK or STACK@LEVEL (e.g. hpc-erlsm@rate), and
+    "autopilot" for the autopilot's own position controller on the same reference (the anchor). ValueError for
+    an empty entry or an unknown level."""
+    from offboard.service.config import LEVELS
+
+    out = []
+    for entry in (e.strip() for e in text.split(",")):
+        if not entry:
+            raise ValueError(f"--compare has an empty entry ({text!r})")
+        if entry == AUTOPILOT:
+            out.append((AUTOPILOT, "erlsm", "position"))
+            continue
+        name, _, lv = entry.partition("@")
+        lv = lv or level
+        if lv not in LEVELS:
+            raise ValueError(f"--compare {entry!r}: the level must be one of {', '.join(LEVELS)}")
+        out.append((entry if "@" in entry else name, name, lv))
+    return out
+
+
 def agreement(trial_rms, offline_rms) -> bool:
     t, o = np.asarray(trial_rms, float), np.asarray(offline_rms, float)
     return bool(np.all(np.abs(t - o) <= AGREE_ABS + AGREE_REL * np.abs(o)))

@@ -51,6 +51,25 @@ def _is_loopback(host: str) -> bool:
 SCALES = {"x": uplot.Scale(time=False)}
 
 
+def _gains(values, fmt: str = "{:.3g}") -> str:
+    return "/".join("-" if not math.isfinite(float(x)) else fmt.format(float(x)) for x in values)
+
+
+def _inner_loop_text(st) -> str:
+    """'level rate · inner loop parameters: att P 6.5/6.5/2.8, rate P 40/40/20, lag 0 ms · identified ...' from
+    the status topic (1.3); the level alone where no inner loop is inverted."""
+    text = f"level **{st.level}**" + (f" ({st.attitude_law})" if st.attitude_law else "")
+    if st.inner_source:
+        lag = f"{st.inner_lag * 1e3:.0f} ms" if math.isfinite(st.inner_lag) else "-"
+        text += (f" · inner loop **{st.inner_source}**: att P {_gains(st.inner_att_p)}, rate P "
+                 f"{_gains(st.inner_rate_p)}, lag {lag}")
+    if any(math.isfinite(float(x)) for x in st.ident_rate_p):
+        lag = f"{st.ident_lag * 1e3:.0f} ms" if math.isfinite(st.ident_lag) else "-"
+        text += (f" · identified: att P {_gains(st.ident_att_p)}, rate P {_gains(st.ident_rate_p)}, lag {lag}"
+                 f" (r² {_gains(st.ident_r2, '{:.2f}')})")
+    return text
+
+
 def _battery_text(st) -> str:
     """'87 % · 11.9 V' from the status topic, with what is unknown left out ('-' when nothing is known)."""
     parts = []
@@ -398,6 +417,7 @@ class GroundStation:
                 f"{' · compensator ' + v.compensator if v.compensator else ''}  \n"
                 f"mission {st.mission or '-'} · progress {prog}{' · **paused**' if st.paused else ''}  \n"
                 f"battery {_battery_text(st)}  \n"
+                + (f"{_inner_loop_text(st)}  \n" if st.level else "")
                 + (f"**failsafe: {st.failsafe}**" if st.failsafe else "no failsafe"))
 
     def _update_plots(self) -> None:

@@ -221,7 +221,7 @@ class StatusMsg(Payload):
     """quad/<vehicle>/status: link, arming, mode, controller, mission progress, failsafe."""
 
     schema: ClassVar[str] = "status"
-    version: ClassVar[str] = "1.2"
+    version: ClassVar[str] = "1.3"
     t: float
     link: str = _choice("ok", ("ok", "lost", "none"))
     armed: bool = False
@@ -237,6 +237,16 @@ class StatusMsg(Payload):
     voltage: float = NAN  # V, battery voltage (SYS_STATUS), NaN unknown, 1.1
     home: list[float] = _vec(3, NAN, doc="the vehicle's home: latitude, longitude deg, altitude m AMSL "
                                           "(HOME_POSITION), NaN unknown; where its local NED frame starts (1.2)")
+    level: str = ""  # the setpoint level flown: torque, attitude, rate, position (1.3)
+    attitude_law: str = ""  # at the attitude level: inverted or desired (1.3)
+    inner_source: str = ""  # the inner-loop model flown: parameters, identified, default; "" none (1.3)
+    inner_att_p: list[float] = _vec(3, NAN, doc="its attitude P per axis roll, pitch, yaw, 1/s (1.3)")
+    inner_rate_p: list[float] = _vec(3, NAN, doc="its rate P per axis, rad/s^2 per rad/s (1.3)")
+    inner_lag: float = NAN  # s, its first-order lag (1.3)
+    ident_att_p: list[float] = _vec(3, NAN, doc="the loops identified in flight: attitude P, NaN not yet (1.3)")
+    ident_rate_p: list[float] = _vec(3, NAN, doc="identified rate P, rad/s^2 per rad/s (1.3)")
+    ident_lag: float = NAN  # s, identified lag (1.3)
+    ident_r2: list[float] = _vec(3, NAN, doc="the share of the measured angular acceleration the fit explains (1.3)")
 
 
 @dataclass

@@ -23,9 +23,9 @@ explains the motion (MIN_R2). docs/inner-loop.md has the measured agreement with
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass, replace
 
+import numba
 import numpy as np
 
 from offboard.inner_loop.model import InnerLoopModel
@@ -74,20 +74,35 @@ class LoopFit:
 
 
 class LoopIdentifier:
-    """Collects (Omega, the setpoint sent) per period and fits the loops (see the module doc)."""
+    """Collects (Omega, the setpoint sent) per period and fits the loops (see the module doc). Each period
+    updates, for every lag of LAGS, the lagged regressors and exponentially forgotten least-squares sums (time
+    constant WINDOW_S) in a compiled kernel (a few microseconds), so fit() solves 18 small systems and can run in
+    the control loop."""
 
     def __init__(self, dt: float, level: str):
         if level not in ("rate", "attitude"):
             raise ValueError(f"the loops are identified at the rate or attitude level (got {level!r})")
         self.dt = float(dt)
         self.level = level
-        n = int(round(WINDOW_S / self.dt))
-        self._omega: deque = deque(maxlen=n + 1)
-        self._u: deque = deque(maxlen=n + 1)        # rates sent (rate level) or the attitude error sent (attitude)
+        self._k = 2 if level == "rate" else 3            # regressors per axis (with the constant)
+        self._lags = np.array(LAGS, float)
+        self._b = np.array([math.exp(-self.dt / lag) if lag > 0 else 0.0 for lag in LAGS])
+        self._forget = math.exp(-self.dt / WINDOW_S)
+        self.reset()
 
     def reset(self) -> None:
-        self._omega.clear()
-        self._u.clear()
+        n = len(LAGS)
+        self._filt_u = np.zeros((n, 3))
+        self._filt_om = np.zeros((n, 3))
+        self._ata = np.zeros((n, 3, self._k, self._k))
+        self._aty = np.zeros((n, 3, self._k))
+        self._yy = np.zeros(3)            # sum of y^2 (forgotten), shared by the lags
+        self._y = np.zeros(3)
+        self._w = 0.0                     # sum of weights
+        self._u2 = np.zeros((n, 3))       # sum of the excitation regressor squared, and its sum (std)
+        self._u1 = np.zeros((n, 3))
+        self._prev_om: np.ndarray | None = None
+        self.samples = 0
 
     def add(self, omega, *, rates_sent=None, error=None) -> None:
         """One period: the measured body rates and what was sent (rates_sent at the rate level, PX4's attitude
@@ -99,64 +114,83 @@ class LoopIdentifier:
         if not (np.all(np.isfinite(om)) and np.all(np.isfinite(uu))):
             self.reset()
             return
-        self._omega.append(om)
-        self._u.append(uu)
+        if self._prev_om is None:
+            self._filt_u[:] = uu
+            self._filt_om[:] = om
+        else:
+            y = (om - self._prev_om) / self.dt
+            self._w = _accumulate(self._filt_u, self._filt_om, y, self._ata, self._aty, self._u2, self._u1,
+                                  self._forget, self.level == "rate") + self._forget * self._w
+            self._yy = self._forget * self._yy + y * y
+            self._y = self._forget * self._y + y
+            self.samples += 1
+        _advance(self._filt_u, self._filt_om, uu, om, self._b)
+        self._prev_om = om
 
     def fit(self) -> LoopFit | None:
         """The best fit over LAGS, or None before MIN_SAMPLES_S of data."""
-        n = len(self._omega)
-        if n * self.dt < MIN_SAMPLES_S:
+        if self.samples * self.dt < MIN_SAMPLES_S or self._w <= 0.0:
             return None
-        om = np.array(self._omega)
-        uu = np.array(self._u)
-        acc = (om[1:] - om[:-1]) / self.dt               # the acceleration over each period
+        var = self._yy - self._y ** 2 / self._w                 # weighted sum of squares about the mean
         best = None
-        for lag in LAGS:
-            f = self._fit_lag(om[:-1], uu[:-1], acc, lag)
-            if best is None or f[0] < best[0]:
-                best = f
+        for i, lag in enumerate(LAGS):
+            kr, ka, r2 = np.full(3, np.nan), np.full(3, np.nan), np.zeros(3)
+            total = 0.0
+            for ax in range(3):
+                mean = self._u1[i, ax] / self._w
+                std = math.sqrt(max(self._u2[i, ax] / self._w - mean * mean, 0.0))
+                if (std if self.level == "rate" else 3.0 * std) < MIN_EXCITATION:
+                    total += float(var[ax])
+                    continue
+                a, r = self._ata[i, ax], self._aty[i, ax]
+                try:
+                    c = np.linalg.solve(a, r)
+                except np.linalg.LinAlgError:
+                    total += float(var[ax])
+                    continue
+                ss = max(float(self._yy[ax] - 2.0 * c @ r + c @ a @ c), 0.0)
+                r2[ax] = 1.0 - ss / var[ax] if var[ax] > 0 else 0.0
+                total += ss
+                if self.level == "rate":
+                    kr[ax] = c[0]
+                else:
+                    kr[ax] = c[1]
+                    ka[ax] = c[0] / c[1] if abs(c[1]) > 1e-9 else np.nan
+            if best is None or total < best[0]:
+                best = (total, lag, kr, ka, r2)
         _, lag, kr, ka, r2 = best
-        return LoopFit(self.level, kr, ka, lag, r2, n - 1, (n - 1) * self.dt)
+        seconds = min(self.samples * self.dt, WINDOW_S)
+        return LoopFit(self.level, kr, ka, lag, r2, self.samples, seconds)
 
-    def _fit_lag(self, om, uu, acc, lag):
-        """Least squares on the lagged regressors; returns (residual, lag, kr, ka, r2)."""
-        b = math.exp(-self.dt / lag) if lag > 0 else 0.0
-        om_f, uu_f = _lowpass(om, b), _lowpass(uu, b)
-        kr, ka, r2 = np.full(3, np.nan), np.full(3, np.nan), np.zeros(3)
-        total = 0.0
+
+@numba.njit(cache=True)
+def _accumulate(filt_u, filt_om, y, ata, aty, u2, u1, forget, rate_level):
+    """Forget, then add one period's regressors (the lagged values of the period before) against y."""
+    n_lags = filt_u.shape[0]
+    k = ata.shape[2]
+    a = np.empty(k)
+    for i in range(n_lags):
         for ax in range(3):
-            y = acc[:, ax]
-            if self.level == "rate":
-                d = uu_f[:, ax] - om_f[:, ax]
-                A = np.column_stack([d, np.ones_like(d)])
-                excited = float(np.std(d)) >= MIN_EXCITATION
+            if rate_level:
+                a[0] = filt_u[i, ax] - filt_om[i, ax]
+                a[1] = 1.0
             else:
-                A = np.column_stack([uu_f[:, ax], -om_f[:, ax], np.ones_like(y)])
-                excited = float(np.std(uu_f[:, ax])) * 3.0 >= MIN_EXCITATION
-            if not excited:
-                total += float(np.sum((y - y.mean()) ** 2))
-                continue
-            coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-            res = y - A @ coef
-            ss = float(res @ res)
-            var = float(np.sum((y - y.mean()) ** 2))
-            r2[ax] = 1.0 - ss / var if var > 0 else 0.0
-            total += ss
-            if self.level == "rate":
-                kr[ax] = coef[0]
-            else:
-                kr[ax] = coef[1]
-                ka[ax] = coef[0] / coef[1] if abs(coef[1]) > 1e-9 else np.nan
-        return total, lag, kr, ka, r2
+                a[0] = filt_u[i, ax]
+                a[1] = -filt_om[i, ax]
+                a[2] = 1.0
+            for p in range(k):
+                aty[i, ax, p] = forget * aty[i, ax, p] + a[p] * y[ax]
+                for q in range(k):
+                    ata[i, ax, p, q] = forget * ata[i, ax, p, q] + a[p] * a[q]
+            u2[i, ax] = forget * u2[i, ax] + a[0] * a[0]
+            u1[i, ax] = forget * u1[i, ax] + a[0]
+    return 1.0
 
 
-def _lowpass(x: np.ndarray, b: float) -> np.ndarray:
-    """First-order lag along axis 0 (exact under a zero-order hold), started at the first sample."""
-    if b == 0.0:
-        return x
-    out = np.empty_like(x)
-    s = x[0]
-    for k in range(len(x)):
-        s = b * s + (1.0 - b) * x[k]
-        out[k] = s
-    return out
+@numba.njit(cache=True)
+def _advance(filt_u, filt_om, u, om, b):
+    """Each lag's first-order filter one period on (exact under a zero-order hold)."""
+    for i in range(filt_u.shape[0]):
+        for ax in range(3):
+            filt_u[i, ax] = b[i] * filt_u[i, ax] + (1.0 - b[i]) * u[ax]
+            filt_om[i, ax] = b[i] * filt_om[i, ax] + (1.0 - b[i]) * om[ax]

@@ -19,6 +19,7 @@ from offboard.service.watchdog import WatchdogConfig
 LEVELS = ("auto", "torque", "attitude", "rate", "position")
 ATTITUDE_LAWS = ("inverted", "desired")
 ACCELERATIONS = ("imu", "differenced")
+INNER_LOOPS = ("auto", "identified")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
 
 
@@ -53,6 +54,9 @@ class ServiceConfig:
     switch: str = "auto"                   # the sliding laws' switching function (switches.flown_switch): auto =
                                            # tanh(S / 0.05) on the Ch. 3 / 4 stacks, the printed law on the others
     controller_options: dict = field(default_factory=dict)   # builder overrides; a "switch" here wins
+    inner_loop: str = "auto"               # the model the inversion flies: "auto" the autopilot's parameters (the
+                                           # identified one if they cannot be read), "identified" the one identified
+                                           # in flight once it fits (offboard/inner_loop/identify.py)
     acceleration: str = "imu"              # the compensators' measured translational acceleration: "imu" from the
                                            # vehicle's accelerometer (HIGHRES_IMU), "differenced" from the velocity
                                            # (docs/compensator-stability.md, "Sensor noise")
@@ -82,6 +86,8 @@ class ServiceConfig:
             raise ConfigError(f"--level must be one of {', '.join(LEVELS)} (got {self.level!r})")
         if self.attitude_law not in ATTITUDE_LAWS:
             raise ConfigError(f"--attitude-law must be one of {', '.join(ATTITUDE_LAWS)} (got {self.attitude_law!r})")
+        if self.inner_loop not in INNER_LOOPS:
+            raise ConfigError(f"--inner-loop must be one of {', '.join(INNER_LOOPS)} (got {self.inner_loop!r})")
         if self.acceleration not in ACCELERATIONS:
             raise ConfigError(f"--acceleration must be one of {', '.join(ACCELERATIONS)} (got {self.acceleration!r})")
         if self.controller not in available():

@@ -26,6 +26,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from offboard.inner_loop.inversion import attitude_error
+from offboard.model.rotation import euler_rates_to_body, quaternion_from_euler
 from offboard.references.base import quintic
 from offboard.service.flight_plan import FlightPlan
 from offboard.service.liftoff import LiftoffDetector, ground_mode
@@ -187,6 +189,10 @@ class ControlPeriod:
         self.input_corrections = 0             # periods whose applied input differed from the one the law computed
         self.rms = RunningRms()
         self.log = PeriodLog() if keep_log else None
+        self.identifier = None                 # LoopIdentifier at the attitude and rate levels (the service sets it)
+        self.identified = None                 # its newest LoopFit
+        self.inner_loop_choice = "auto"        # "auto": fly the parameters' model, the fit only for a default one
+        self._ident_countdown = 1
         self.want_records = False              # build a PeriodRecord for telemetry
         self.t = 0.0                           # service time of the last period (s)
         self.ticks = 0
@@ -251,6 +257,7 @@ class ControlPeriod:
             if mark is not None:
                 mark("controller")
             msgs = adapter.setpoint(cmd, st, ref)
+            self._identify(st, flying and not self.ground_start, events)
             applied = (adapter.report.values or {}).get("applied_u")
             if applied is not None:
                 # the inner loop inverted (attitude, rate levels): the torques the model says the autopilot gives
@@ -281,6 +288,43 @@ class ControlPeriod:
             out.record = self._record(t, st, ref, cmd, plan)
 
     # --- pieces of the step ------------------------------------------------------------------------------------
+    def _identify(self, st: State, airborne: bool, events: list) -> None:
+        """Feed the inner-loop identifier (offboard/inner_loop/identify.py) with this period's body rates and the
+        attitude or rate setpoint just sent, in the air only (on the ground the rates say nothing of the loops);
+        once a second fit, and fly the fit where the service was told to (inner_loop "identified", or "auto"
+        while the model is the default guess)."""
+        ident = self.identifier
+        if ident is None:
+            return
+        rep = self.adapter.report
+        values = rep.values or {}
+        if not airborne or rep.level not in ("rate", "attitude"):
+            ident.reset()
+            return
+        X, Xd = np.asarray(st.X, float).reshape(-1), np.asarray(st.Xdot, float).reshape(-1)
+        omega = euler_rates_to_body(X[0:3], Xd[0:3])
+        if rep.level == "rate":
+            ident.add(omega, rates_sent=values.get("body_rates"))
+        elif values.get("q") is not None:
+            ident.add(omega, error=attitude_error(quaternion_from_euler(*X[0:3]), values["q"]))
+        self._ident_countdown -= 1
+        if self._ident_countdown > 0:
+            return
+        self._ident_countdown = max(1, int(round(1.0 / self.dt)))
+        fit = ident.fit()
+        if fit is None:
+            return
+        self.identified = fit
+        inner = getattr(self.adapter, "inner", None)
+        if inner is None or not fit.ok() or inner.model.source == "identified":
+            return
+        if self.inner_loop_choice == "identified" or inner.model.source == "default":
+            inner.set_model(fit.model(inner.model))
+            events.append(("info", f"flying the inner-loop model identified in flight: {inner.model.origin}; "
+                                   f"rate P {', '.join(f'{x:.1f}' for x in inner.model.rate_p)}, attitude P "
+                                   f"{', '.join(f'{x:.2f}' for x in inner.model.att_p)}, lag "
+                                   f"{inner.model.lag * 1e3:.0f} ms"))
+
     def _fail_safe(self, reason: str) -> str:
         """Latch a failsafe; '' if one was already latched (only the first is reported)."""
         if self.failsafe:

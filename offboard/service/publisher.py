@@ -218,7 +218,7 @@ class Publisher:
             controller=svc.controller_name, mission=mission, progress=progress,
             failsafe=svc.failsafe, autopilot=svc.autopilot.kind if svc.autopilot else "",
             paused=svc.paused, battery=svc.battery[0], voltage=svc.battery[1],
-            phase=svc.phase if svc.phase != "connecting" else "", home=svc.home()))
+            phase=svc.phase if svc.phase != "connecting" else "", home=svc.home(), **inner_loop_fields(svc)))
 
     # --- closing -------------------------------------------------------------------------------------------------
     def close(self) -> None:
@@ -244,3 +244,21 @@ class Publisher:
                 self._session.close()
             except Exception:  # noqa: BLE001
                 pass
+
+
+def inner_loop_fields(svc) -> dict:
+    """The status topic's level and inner-loop fields (StatusMsg 1.3): the model the inversion flies, and the one
+    identified in flight (NaN until it fits)."""
+    nan3 = [math.nan] * 3
+    out = {"level": svc.level or "", "attitude_law": svc.config.attitude_law if svc.level == "attitude" else ""}
+    inner = getattr(svc.adapter, "inner", None) if svc.adapter is not None else None
+    if inner is not None:
+        m = inner.model
+        out.update(inner_source=m.source, inner_att_p=[float(x) for x in m.att_p],
+                   inner_rate_p=[float(x) for x in m.rate_p], inner_lag=float(m.lag))
+    fit = svc.control_period.identified
+    if fit is not None:
+        out.update(ident_att_p=[float(x) for x in fit.att_p] if svc.level == "attitude" else nan3,
+                   ident_rate_p=[float(x) for x in fit.rate_p], ident_lag=float(fit.lag),
+                   ident_r2=[float(x) for x in fit.r2])
+    return out

@@ -38,6 +38,7 @@ from gcs.link import M as mavlink2
 from gcs.modes import SETPOINT_MESSAGES, Autopilot
 from offboard.controllers.registry import UnknownController, make_controller
 from offboard.controllers.switches import flown_options
+from offboard.inner_loop.identify import LoopIdentifier
 from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.service.actions import Actions
 from offboard.service.clocks import LockstepClock, VirtualLoop
@@ -216,6 +217,9 @@ class OffboardService(Actions):
                        "with --vehicle FILE (mass, inertia, rotor constants; `quadstation vehicles rolling-spider` "
                        "prints the format)", "warning")
         self.adapter = make_adapter(self)
+        if self.level in ("attitude", "rate"):
+            self.control_period.identifier = LoopIdentifier(self.period, self.level)
+            self.control_period.inner_loop_choice = cfg.inner_loop
         self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
                    f"{self.controller_name} ({self.controller_options(self.controller_name)['switch']} switch) at "
                    f"{cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
