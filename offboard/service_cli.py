@@ -19,7 +19,7 @@ import numpy as np
 
 from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priority
 from offboard.controllers.switches import SWITCH_CHOICES
-from offboard.service.config import ATTITUDE_LAWS, LEVELS
+from offboard.service.config import ACCELERATIONS, ATTITUDE_LAWS, INNER_LOOPS, LEVELS
 from offboard.service.liftoff import GROUND_MODES
 from offboard.trial import AXES, compare_entries, loop_stats
 
@@ -60,6 +60,13 @@ def _common(ap: argparse.ArgumentParser) -> None:
                     help="at the attitude level: inverted (default) flies the law's torques through the "
                          "autopilot's attitude and rate loops inverted (its compensator included); desired sends "
                          "the law's desired attitude for the autopilot to track (docs/inner-loop.md)")
+    ap.add_argument("--inner-loop", default="auto", choices=INNER_LOOPS,
+                    help="the autopilot-loop model the attitude and rate levels invert: auto (default) its "
+                         "parameters (MC_*, ATC_*), the loops identified in flight if they cannot be read; "
+                         "identified: the identified model once it fits")
+    ap.add_argument("--acceleration", default="imu", choices=ACCELERATIONS,
+                    help="the compensators' measured translational acceleration: imu (default) the vehicle's "
+                         "accelerometer (HIGHRES_IMU), differenced the velocity's difference (noisier)")
     ap.add_argument("--switch", default="auto", choices=SWITCH_CHOICES,
                     help="the sliding laws' switching function: auto (default) flies tanh(S / 0.05) on the "
                          "Ch. 3 / 4 stacks (smc, erlsm, hpc-*, tluc-erlsm) and the printed law on the others; sign "
@@ -224,7 +231,8 @@ def offboard_main(argv) -> int:
     try:
         _preflight(args)
         cfg = ServiceConfig(connect=args.connect, controller=args.controller, vehicle=args.vehicle, rate=args.rate,
-                            level=args.level, attitude_law=args.attitude_law, name=args.name, sysid=args.sysid,
+                            level=args.level, attitude_law=args.attitude_law, inner_loop=args.inner_loop,
+                            acceleration=args.acceleration, name=args.name, sysid=args.sysid,
                             lockstep=args.lockstep,
                             telemetry=not args.no_telemetry, zenoh_connect=args.zenoh_connect,
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
@@ -339,7 +347,8 @@ def trial_main(argv) -> int:
                             telemetry=args.telemetry, zenoh_connect=args.zenoh_connect, offline=args.offline,
                             name=args.name, realtime_priority=args.realtime_priority, switch=args.switch,
                             service_options={"ground_compensator": args.ground_compensator,
-                                             "attitude_law": args.attitude_law}, say=say)
+                                             "attitude_law": args.attitude_law, "inner_loop": args.inner_loop,
+                                             "acceleration": args.acceleration}, say=say)
             res["label"] = label
             results.append(res)
     except (ConfigError, ServiceError) as exc:

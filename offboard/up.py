@@ -193,7 +193,7 @@ def _start_service(args, name, endpoint, sim):
 
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{args.api_port}", controller=args.controller,
                         vehicle=args.vehicle, rate=args.rate, level=args.level, attitude_law=args.attitude_law,
-                        name=name,
+                        inner_loop=args.inner_loop, acceleration=args.acceleration, name=name,
                         zenoh_connect=args.zenoh_connect, zenoh_listen=endpoint,
                         realtime_priority=args.realtime_priority, switch=args.switch,
                         ground_compensator=args.ground_compensator)
@@ -221,7 +221,7 @@ class _FleetMember:
         argv = ["offboard", "--connect", f"udpin://127.0.0.1:{args.api_port + index}", "--sysid", str(index + 1),
                 "--name", name, "--zenoh-connect", endpoint, "--controller", args.controller, "--vehicle",
                 str(args.vehicle), "--rate", f"{args.rate:g}", "--level", args.level, "--attitude-law",
-                args.attitude_law,
+                args.attitude_law, "--inner-loop", args.inner_loop, "--acceleration", args.acceleration,
                 "--realtime-priority", "off" if args.realtime_priority is None else str(args.realtime_priority),
                 "--switch", args.switch, "--ground-compensator", args.ground_compensator]
         if args.mission and args.mission != "none":

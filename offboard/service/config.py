@@ -20,6 +20,7 @@ LEVELS = ("auto", "torque", "attitude", "rate", "position")
 ATTITUDE_LAWS = ("inverted", "desired")
 ACCELERATIONS = ("imu", "differenced")
 INNER_LOOPS = ("auto", "identified")
+HOVER_ESTIMATES = ("auto", "on", "off")
 AIRBORNE_HEIGHT = 0.15       # m above the takeoff point: in the air
 
 
@@ -57,6 +58,8 @@ class ServiceConfig:
     inner_loop: str = "auto"               # the model the inversion flies: "auto" the autopilot's parameters (the
                                            # identified one if they cannot be read), "identified" the one identified
                                            # in flight once it fits (offboard/inner_loop/identify.py)
+    hover_estimate: str = "auto"           # estimate the hover thrust in flight and fly it (attitude, rate levels):
+                                           # auto = on PX4 / ArduPilot (their parameter is a start), off on the sim
     acceleration: str = "imu"              # the compensators' measured translational acceleration: "imu" from the
                                            # vehicle's accelerometer (HIGHRES_IMU), "differenced" from the velocity
                                            # (docs/compensator-stability.md, "Sensor noise")
@@ -88,6 +91,9 @@ class ServiceConfig:
             raise ConfigError(f"--attitude-law must be one of {', '.join(ATTITUDE_LAWS)} (got {self.attitude_law!r})")
         if self.inner_loop not in INNER_LOOPS:
             raise ConfigError(f"--inner-loop must be one of {', '.join(INNER_LOOPS)} (got {self.inner_loop!r})")
+        if self.hover_estimate not in HOVER_ESTIMATES:
+            raise ConfigError(f"hover_estimate must be one of {', '.join(HOVER_ESTIMATES)} (got "
+                              f"{self.hover_estimate!r})")
         if self.acceleration not in ACCELERATIONS:
             raise ConfigError(f"--acceleration must be one of {', '.join(ACCELERATIONS)} (got {self.acceleration!r})")
         if self.controller not in available():

@@ -35,6 +35,7 @@ from offboard.service.records import RunningRms, desired_vector, tracking_error
 from offboard.service.watchdog import Watchdog
 from offboard.types import Command, State
 
+HOVER_TAKEOVER_S = 3.0       # s in the air before the estimated hover thrust is flown
 SENT_RING = 8                # setpoints remembered to match the vehicle's applied-input report against
 REPORT_MATCH_S = 0.0005      # s: a report belongs to the measurement of the same vehicle time (ms stamps)
 CLOCK_RESET_S = 1.0          # s: a vehicle clock that went back this far restarted (the measurement is new)
@@ -192,6 +193,8 @@ class ControlPeriod:
         self.identifier = None                 # LoopIdentifier at the attitude and rate levels (the service sets it)
         self.identified = None                 # its newest LoopFit
         self.inner_loop_choice = "auto"        # "auto": fly the parameters' model, the fit only for a default one
+        self.hover_estimator = None            # HoverThrustEstimator at the attitude and rate levels (the service)
+        self._hover_flown = False
         self._ident_countdown = 1
         self.want_records = False              # build a PeriodRecord for telemetry
         self.t = 0.0                           # service time of the last period (s)
@@ -258,6 +261,7 @@ class ControlPeriod:
                 mark("controller")
             msgs = adapter.setpoint(cmd, st, ref)
             self._identify(st, flying and not self.ground_start, events)
+            self._estimate_hover(st, flying and not self.ground_start, events)
             applied = (adapter.report.values or {}).get("applied_u")
             if applied is not None:
                 # the inner loop inverted (attitude, rate levels): the torques the model says the autopilot gives
@@ -288,6 +292,26 @@ class ControlPeriod:
             out.record = self._record(t, st, ref, cmd, plan)
 
     # --- pieces of the step ------------------------------------------------------------------------------------
+    def _estimate_hover(self, st: State, airborne: bool, events: list) -> None:
+        """Feed the hover-thrust estimator (offboard/inner_loop/hover.py) with the thrust just sent and the
+        accelerometer's vertical acceleration, in the air; from HOVER_TAKEOVER_S of data on, the adapter's thrust
+        map flies the estimate (updated once a second)."""
+        est = self.hover_estimator
+        if est is None or not airborne or st.acc is None:
+            return
+        thrust = (self.adapter.report.values or {}).get("thrust")
+        if thrust is None:
+            return
+        X = np.asarray(st.X, float).reshape(-1)
+        est.update(float(thrust), float(X[0]), float(X[1]), float(np.asarray(st.acc).reshape(-1)[2]))
+        if est.seconds < HOVER_TAKEOVER_S or self.ticks % max(1, int(round(1.0 / self.dt))):
+            return
+        if not self._hover_flown:
+            self._hover_flown = True
+            events.append(("info", f"flying the hover thrust estimated in flight: {est.value:.3f} (the vehicle's "
+                                   f"parameter says {est.start:.3f})"))
+        self.adapter.hover_thrust = est.value
+
     def _identify(self, st: State, airborne: bool, events: list) -> None:
         """Feed the inner-loop identifier (offboard/inner_loop/identify.py) with this period's body rates and the
         attitude or rate setpoint just sent, in the air only (on the ground the rates say nothing of the loops);

@@ -38,6 +38,7 @@ from gcs.link import M as mavlink2
 from gcs.modes import SETPOINT_MESSAGES, Autopilot
 from offboard.controllers.registry import UnknownController, make_controller
 from offboard.controllers.switches import flown_options
+from offboard.inner_loop.hover import HoverThrustEstimator
 from offboard.inner_loop.identify import LoopIdentifier
 from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.service.actions import Actions
@@ -220,6 +221,10 @@ class OffboardService(Actions):
         if self.level in ("attitude", "rate"):
             self.control_period.identifier = LoopIdentifier(self.period, self.level)
             self.control_period.inner_loop_choice = cfg.inner_loop
+            hover = cfg.hover_estimate == "on" or (cfg.hover_estimate == "auto" and self.autopilot.kind != "sim")
+            if hover:
+                self.control_period.hover_estimator = HoverThrustEstimator(self.adapter.hover_thrust, self.period,
+                                                                           g=self.vehicle.g)
         self.event(f"vehicle {self.sysid} found: {self.autopilot.kind}, flying at the {self.level} level with "
                    f"{self.controller_name} ({self.controller_options(self.controller_name)['switch']} switch) at "
                    f"{cfg.rate:g} Hz{' (lockstep)' if cfg.lockstep else ''}")
