@@ -119,6 +119,22 @@ def test_option_validation():
     assert c.options == {"acceleration": "velocity", "inputs": "commanded", "fb_delay": "delayed", "smpc": "printed"}
 
 
+def test_restricted_channels_multiply_the_own_mask():
+    # the desired-attitude law (offboard.service POSITION_CHANNELS): the attitude channels' estimate is not flown
+    from offboard.compensators.base import Compensator
+    from offboard.compensators.tde import TimeDelayEstimator
+
+    p = rolling_spider().model_vector(drag=False)
+    for comp in (HierarchicalCompensator(p, channels=(1, 1, 1, 0, 0, 1)),
+                 ThreeLoopCompensator(p, channels=(1, 1, 1, 0, 0, 1)), TimeDelayEstimator(p)):
+        comp.restrict_channels((0, 0, 0, 1, 1, 1))
+        assert list(comp.mask) == ([0, 0, 0, 0, 0, 1] if not isinstance(comp, TimeDelayEstimator)
+                                   else [0, 0, 0, 1, 1, 1]), type(comp).__name__
+    Compensator().restrict_channels((0, 0, 0, 1, 1, 1))      # no estimate: nothing to restrict
+    with pytest.raises(ValueError):
+        HierarchicalCompensator(p).restrict_channels((0, 1))
+
+
 # --- closed loop: the circle of Ch. 3 under the thesis sine perturbation ---------------------------------
 
 DUR = 12.0

@@ -78,6 +78,19 @@ class Compensator:
             delayed.acceleration = "imu"
         return self.reads_accelerometer
 
+    def restrict_channels(self, channels) -> None:
+        """Apply the estimate only where channels (six 0 / 1 over [phi, theta, psi, x, y, z]) and the compensator's
+        own mask both say so: at the attitude level with the desired-attitude law the autopilot flies the
+        attitude, the stack's torques are not flown, and an attitude-channel Gamma(t - tau) would measure the
+        autopilot's torques against the stack's."""
+        mask, _ = channel_mask(channels)
+        if not hasattr(self, "mask"):
+            if type(self) is Compensator:      # no estimate (Gamma_hat = 0): nothing to restrict
+                return
+            raise TypeError(f"{type(self).__name__} has no channel mask to restrict")
+        self.mask = np.asarray(self.mask, float) * mask
+        self._all_channels = bool(np.all(self.mask == 1.0))
+
     def applied(self, U_model: np.ndarray) -> None:
         """The vehicle reports that the input held over the last recorded period was U_model (what the rotors
         gave, [u2..u4, u1 ux, u1 uy, u1]), not the one recorded: a setpoint that arrived late was applied a

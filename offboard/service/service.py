@@ -55,6 +55,7 @@ from offboard.types import State
 
 log = logging.getLogger("quadstation.offboard")
 
+POSITION_CHANNELS = (0, 0, 0, 1, 1, 1)    # the estimate on x, y, z only (the desired-attitude law)
 DEFAULT_VEHICLE = "rolling-spider"
 PHASE_CHECK = 200            # periods between checks of the loop's phase against the vehicle's telemetry
 PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
@@ -151,6 +152,13 @@ class OffboardService(Actions):
         return flown_options(name, self.config.switch, self.config.controller_options)
 
     @property
+    def flies_desired_attitude(self) -> bool:
+        """The attitude level with the desired-attitude law: the autopilot flies the attitude (known once the
+        adapter is made; an explicit --level attitude is known at once)."""
+        level = getattr(self, "level", "") or self.config.level
+        return level == "attitude" and self.config.attitude_law == "desired"
+
+    @property
     def reads_imu(self) -> bool:
         """The compensators take their translational acceleration from the vehicle's accelerometer (any stack this
         service flies or switches to): HIGHRES_IMU is streamed at the loop rate and read into State.acc."""
@@ -166,6 +174,8 @@ class OffboardService(Actions):
         comp = getattr(ctrl, "compensator", None)
         if self.config.acceleration == "imu" and comp is not None:
             comp.read_accelerometer()
+        if comp is not None and self.flies_desired_attitude:
+            comp.restrict_channels(POSITION_CHANNELS)
         # warm up: the first step loads the compiled kernels (about 10 ms) and must not land in the loop
         ctrl.step(State(0.0, np.zeros(6), np.zeros(6)), FlightPlan.hold(0.0, np.zeros(3)).sample(0.0))
         ctrl.reset()
@@ -218,6 +228,9 @@ class OffboardService(Actions):
                        "with --vehicle FILE (mass, inertia, rotor constants; `quadstation vehicles rolling-spider` "
                        "prints the format)", "warning")
         self.adapter = make_adapter(self)
+        comp = getattr(self.controller, "compensator", None)
+        if comp is not None and self.flies_desired_attitude:
+            comp.restrict_channels(POSITION_CHANNELS)
         if self.level in ("attitude", "rate"):
             self.control_period.identifier = LoopIdentifier(self.period, self.level)
             self.control_period.inner_loop_choice = cfg.inner_loop
