@@ -192,11 +192,22 @@ class _Udp:
 
 
 class _Tcp:
-    def __init__(self, url: Url, timeout: float = 5.0):
-        try:
-            self.sock = socket.create_connection((url.host, url.port), timeout=timeout)
-        except OSError as exc:
-            raise LinkError(exc.errno, f"cannot connect tcp://{url.host}:{url.port}: {exc.strerror}") from None
+    """`retry_for` s: a refused connection is retried every 0.2 s for that long (a SITL that has just been started
+    listens after about a second; the user who starts both at once should not have to wait by hand)."""
+
+    def __init__(self, url: Url, timeout: float = 5.0, retry_for: float = 0.0):
+        deadline = time.monotonic() + max(0.0, float(retry_for))
+        while True:
+            try:
+                self.sock = socket.create_connection((url.host, url.port), timeout=timeout)
+                break
+            except ConnectionRefusedError as exc:
+                if time.monotonic() + 0.2 > deadline:
+                    raise LinkError(exc.errno, f"cannot connect tcp://{url.host}:{url.port}: {exc.strerror}"
+                                    + (f" (retried for {retry_for:g} s)" if retry_for > 0 else "")) from None
+                time.sleep(0.2)
+            except OSError as exc:
+                raise LinkError(exc.errno, f"cannot connect tcp://{url.host}:{url.port}: {exc.strerror}") from None
         self.sock.setblocking(False)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self.local = self.sock.getsockname()
@@ -485,7 +496,7 @@ class Link:
     def __init__(self, url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
                  heartbeat_hz: float = 1.0, mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
                  on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None,
-                 clock=WALL, transport=None):
+                 clock=WALL, transport=None, connect_within: float = 0.0):
         self.priority = check_priority(priority)
         self.realtime: RealtimeResult | None = None   # what the reader thread got (priority given)
         if not 1 <= int(sysid) <= 255 or not 0 <= int(compid) <= 255:
@@ -507,7 +518,7 @@ class Link:
         elif self.url.scheme in ("udpin", "udpout"):
             self._t = _Udp(self.url, peer_timeout=self.timeout)
         elif self.url.scheme == "tcp":
-            self._t = _Tcp(self.url)
+            self._t = _Tcp(self.url, retry_for=connect_within)
         else:
             self._t = _Serial(self.url)
         self._mav = M.MAVLink(None, self.sysid, self.compid)
@@ -891,12 +902,13 @@ class Link:
 def connect(url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, heartbeat_hz: float = 1.0,
             mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
             on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None, clock=WALL,
-            transport=None) -> Link:
+            transport=None, connect_within: float = 0.0) -> Link:
     """Open a MAVLink 2 link (see URL_FORMS); `timeout` is the HEARTBEAT silence that makes a vehicle lost;
     `priority`: SCHED_FIFO for the reader thread (gcs.realtime), the outcome in link.realtime; `clock` and
-    `transport`: see the module docstring."""
+    `transport`: see the module docstring; `connect_within` s: how long a refused TCP connection is retried."""
     return Link(url, sysid=sysid, compid=compid, heartbeat_hz=heartbeat_hz, mav_type=mav_type, timeout=timeout,
-                on_event=on_event, priority=priority, clock=clock, transport=transport)
+                on_event=on_event, priority=priority, clock=clock, transport=transport,
+                connect_within=connect_within)
 
 
 def command_name(cmd: int) -> str:

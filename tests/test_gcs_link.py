@@ -132,6 +132,35 @@ def test_tcp_client():
         srv.stop()
 
 
+def test_tcp_client_started_before_the_vehicle_waits_for_it():
+    # ArduPilot SITL listens on 5760 about a second after it starts: the service started at once retries
+    import threading
+
+    from gcs.link import LinkError
+    from sim_bridge.process import free_port
+
+    port = free_port()
+    t0 = time.monotonic()
+    with pytest.raises(LinkError, match="cannot connect"):
+        connect(f"tcp:127.0.0.1:{port}")                        # no retry asked: refused at once
+    assert time.monotonic() - t0 < 1.0
+    servers = []
+    starter = threading.Timer(1.0, lambda: servers.append(
+        SimServer(SimConfig(api_port=None, gcs_port=None, tcp_port=port)).start()))
+    starter.start()
+    try:
+        with connect(f"tcp:127.0.0.1:{port}", connect_within=15.0) as link:
+            assert time.monotonic() - t0 >= 0.9
+            info = link.wait_vehicle(timeout=5)
+            assert info is not None and info.sysid == 1
+    finally:
+        starter.join()
+        for srv in servers:
+            srv.stop()
+    with pytest.raises(LinkError, match=r"retried for 0.5 s"):
+        connect(f"tcp:127.0.0.1:{free_port()}", connect_within=0.5)
+
+
 def test_udpout_sends_mavlink2_heartbeats_and_close_stops():
     peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     peer.bind(("127.0.0.1", 0))
