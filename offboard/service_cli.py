@@ -21,7 +21,7 @@ from gcs.realtime import LOOP_PRIORITY, MAX_PRIORITY, SIM_PRIORITY, check_priori
 from offboard.controllers.switches import SWITCH_CHOICES
 from offboard.service.config import ACCELERATIONS, ATTITUDE_LAWS, INNER_LOOPS, LEVELS
 from offboard.service.liftoff import GROUND_MODES
-from offboard.trial import AXES, compare_entries, loop_stats
+from offboard.trial import AXES, compare_entries, loop_stats, max_position_error
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 
@@ -269,7 +269,9 @@ def offboard_main(argv) -> int:
             Path(args.json).write_text(json.dumps({
                 "completed": result.completed, "reason": result.reason, "controller": args.controller,
                 "mission": args.mission, "mission_s": result.mission_s,
-                "rms": dict(zip(AXES, map(float, result.rms), strict=True)), "loop": loop_stats(svc)}, indent=1))
+                "rms": dict(zip(AXES, map(float, result.rms), strict=True)),
+                "max_position_error_m": max_position_error(svc), "level": getattr(svc, "level", args.level),
+                "loop": loop_stats(svc)}, indent=1))
         rc = EXIT_OK if result.completed and not svc.armed else EXIT_FAILED
     except (ConfigError, ServiceError) as exc:
         rc = _failure("offboard", exc)

@@ -130,12 +130,20 @@ def run_trial(controller: str, mission: str, *, mode: str = "virtual", duration=
     return out
 
 
+def max_position_error(svc) -> float:
+    """The largest |x|, |y| or |z| error of the mission flown (m; nan before it started): from the log where it is
+    kept (trials), else the running peak."""
+    if svc.log is None:
+        return float(svc.rms.peak[3:6].max()) if svc.rms.n else math.nan
+    E = svc.log.mission_errors()
+    return float(np.abs(E[:, 3:6]).max()) if len(E) else math.nan
+
+
 def _summary(controller, svc, result, wall_s, rms_from) -> dict:
     out = {"controller": controller, "completed": result.completed, "reason": result.reason,
            "mission_s": result.mission_s, "mission_vehicle_time": svc.plan_vehicle_time,
            "rms": _axes(result.rms), "wall_s": wall_s, "loop": loop_stats(svc)}
-    E = svc.log.mission_errors()
-    out["max_position_error_m"] = float(np.abs(E[:, 3:6]).max()) if len(E) else math.nan
+    out["max_position_error_m"] = max_position_error(svc)
     if rms_from is not None:                # the flight is over: its log is whole
         out["rms_from"] = {"from_s": float(rms_from), "rms": _axes(svc.log.mission_rms(float(rms_from)))}
     return out

@@ -31,7 +31,8 @@ def tracking_error(X: np.ndarray, Xd: np.ndarray) -> np.ndarray:
 
 
 class RunningRms:
-    """RMS of E per channel over the samples added since reset (the errors topic's rms, rms_window = 0)."""
+    """RMS of E per channel over the samples added since reset (the errors topic's rms, rms_window = 0), and the
+    largest |E| per channel (peak)."""
 
     def __init__(self):
         self.reset()
@@ -39,10 +40,12 @@ class RunningRms:
     def reset(self) -> None:
         self.n = 0
         self.sq = np.zeros(6)
+        self.peak = np.zeros(6)
 
     def add(self, E: np.ndarray) -> None:
         if np.all(np.isfinite(E)):
             self.sq += np.square(E)
+            np.maximum(self.peak, np.abs(E), out=self.peak)
             self.n += 1
 
     def value(self) -> np.ndarray:
