@@ -107,6 +107,19 @@ def _spec(name, attr, type_, lo, hi, default, unit, group, description, *, ro=Fa
     return ParamSpec(name, attr, type_, lo, hi, default, ro, description, unit, group, tuple(values))
 
 
+def _rate_loop_specs(axis: str) -> list:
+    """MC_<AXIS>RATE_P, _I, _D, _FF, _MAX: one axis of the on-board rate loop (defaults per vehicle)."""
+    name, Axis = f"MC_{axis.upper()}RATE", axis.capitalize()
+    return [
+        _spec(f"{name}_P", f"mc_{axis}rate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
+              f"{Axis} rate P (rad/s^2 per rad/s; at most 1 / period)"),
+        _spec(f"{name}_I", f"mc_{axis}rate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", f"{Axis} rate I"),
+        _spec(f"{name}_D", f"mc_{axis}rate_d", R, 0.0, 1.0, None, "", "attitude", f"{Axis} rate D (per rad/s^2)"),
+        _spec(f"{name}_FF", f"mc_{axis}rate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", f"{Axis} rate feed-forward"),
+        _spec(f"{name}_MAX", f"mc_{axis}rate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", f"{Axis} rate limit"),
+    ]
+
+
 _SPECS = [
     # --- vehicle description (read-only, from offboard.model.vehicle.Vehicle) -------------------------------
     _spec("VEH_MASS", "veh_mass", R, 1e-4, 1e4, None, "kg", "vehicle", "Vehicle mass m", ro=True),
@@ -180,24 +193,7 @@ _SPECS = [
     _spec("MC_ROLL_P", "mc_roll_p", R, 0.0, 12.0, None, "1/s", "attitude", "Roll attitude P: rate setpoint per rad"),
     _spec("MC_PITCH_P", "mc_pitch_p", R, 0.0, 12.0, None, "1/s", "attitude", "Pitch attitude P: rate setpoint per rad"),
     _spec("MC_YAW_P", "mc_yaw_p", R, 0.0, 12.0, None, "1/s", "attitude", "Yaw attitude P: rate setpoint per rad"),
-    _spec("MC_ROLLRATE_P", "mc_rollrate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
-          "Roll rate P (rad/s^2 per rad/s; at most 1 / period)"),
-    _spec("MC_ROLLRATE_I", "mc_rollrate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", "Roll rate I"),
-    _spec("MC_ROLLRATE_D", "mc_rollrate_d", R, 0.0, 1.0, None, "", "attitude", "Roll rate D (per rad/s^2)"),
-    _spec("MC_ROLLRATE_FF", "mc_rollrate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", "Roll rate feed-forward"),
-    _spec("MC_ROLLRATE_MAX", "mc_rollrate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", "Roll rate limit"),
-    _spec("MC_PITCHRATE_P", "mc_pitchrate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
-          "Pitch rate P (rad/s^2 per rad/s; at most 1 / period)"),
-    _spec("MC_PITCHRATE_I", "mc_pitchrate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", "Pitch rate I"),
-    _spec("MC_PITCHRATE_D", "mc_pitchrate_d", R, 0.0, 1.0, None, "", "attitude", "Pitch rate D (per rad/s^2)"),
-    _spec("MC_PITCHRATE_FF", "mc_pitchrate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", "Pitch rate feed-forward"),
-    _spec("MC_PITCHRATE_MAX", "mc_pitchrate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", "Pitch rate limit"),
-    _spec("MC_YAWRATE_P", "mc_yawrate_p", R, 0.0, 1000.0, None, "1/s", "attitude",
-          "Yaw rate P (rad/s^2 per rad/s; at most 1 / period)"),
-    _spec("MC_YAWRATE_I", "mc_yawrate_i", R, 0.0, 250000.0, None, "1/s^2", "attitude", "Yaw rate I"),
-    _spec("MC_YAWRATE_D", "mc_yawrate_d", R, 0.0, 1.0, None, "", "attitude", "Yaw rate D (per rad/s^2)"),
-    _spec("MC_YAWRATE_FF", "mc_yawrate_ff", R, 0.0, 1000.0, None, "1/s", "attitude", "Yaw rate feed-forward"),
-    _spec("MC_YAWRATE_MAX", "mc_yawrate_max", R, 0.0, 1800.0, None, "deg/s", "attitude", "Yaw rate limit"),
+    *(spec for axis in ("roll", "pitch", "yaw") for spec in _rate_loop_specs(axis)),
     _spec("MC_RR_INT_LIM", "mc_rr_int_lim", R, 0.0, 1.0, None, "norm", "attitude",
           "Roll rate integrator limit, fraction of the largest roll acceleration"),
     _spec("MC_PR_INT_LIM", "mc_pr_int_lim", R, 0.0, 1.0, None, "norm", "attitude", "Pitch rate integrator limit"),
