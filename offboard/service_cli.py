@@ -56,10 +56,12 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--level", default="auto", choices=LEVELS,
                     help="setpoint level (auto: torque on the built-in sim, attitude on PX4 / ArduPilot; rate: "
                          "body rates and thrust; docs/inner-loop.md)")
-    ap.add_argument("--attitude-law", default="inverted", choices=ATTITUDE_LAWS,
-                    help="at the attitude level: inverted (default) flies the law's torques through the "
-                         "autopilot's attitude and rate loops inverted (its compensator included); desired sends "
-                         "the law's desired attitude for the autopilot to track (docs/inner-loop.md)")
+    ap.add_argument("--attitude-law", default="auto", choices=ATTITUDE_LAWS,
+                    help="at the attitude level: inverted flies the law's torques through the autopilot's attitude "
+                         "and rate loops inverted (its compensator included); desired sends the law's desired "
+                         "attitude for the autopilot to track; auto (default): inverted on the built-in sim and PX4, "
+                         "desired on ArduPilot, whose shaped loops the inverted model does not fit "
+                         "(docs/inner-loop.md)")
     ap.add_argument("--inner-loop", default="auto", choices=INNER_LOOPS,
                     help="the autopilot-loop model the attitude and rate levels invert: auto (default) its "
                          "parameters (MC_*, ATC_*), the loops identified in flight if they cannot be read; "

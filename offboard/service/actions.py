@@ -173,9 +173,13 @@ class Actions:
         return max(s.vehicle_time for s in src) if src else math.nan
 
     def _takes_off_itself(self) -> bool:
-        """An autopilot whose guided mode flies no position target while landed: ArduCopter in GUIDED waits for a
-        MAV_CMD_NAV_TAKEOFF (its mode_guided); our position level must take off through it first."""
-        return self.autopilot is not None and self.autopilot.kind == "ardupilot" and self.level == "position"
+        """ArduCopter takes off through its own NAV_TAKEOFF at every level, and the stack flies from the air.
+        In GUIDED it flies no position target while landed (mode_guided.cpp); with attitude or rate targets from
+        the ground its spool-up and land detector held the SITL down for 1.6 s at 1.3 times its weight while its
+        rate integrators and the compensators took the ground's reaction, and it left the ground tumbling
+        (hpc-erlsm: 6 m off the path 1.5 s later, failsafe; docs/inner-loop.md, "ArduCopter SITL")."""
+        return self.autopilot is not None and self.autopilot.kind == "ardupilot" and self.level in (
+            "position", "attitude", "rate")
 
     def _autopilot_takeoff(self, alt: float) -> tuple[bool, str]:
         """Take off with the autopilot's own NAV_TAKEOFF to `alt` m above the takeoff point, holding that point

@@ -379,6 +379,11 @@ class InvertedInnerLoop:
         self.produced = ProducedAcceleration(model.lag, self.dt)
         self.integrator = RateIntegrator()
 
+    def reset(self) -> None:
+        """Forget the tracked integrator and lag state (the stack takes over from the autopilot's own flight)."""
+        self.produced.reset()
+        self.integrator.reset()
+
     def rate_setpoint(self, u, X, Xdot):
         """(body rates now, the rate setpoint whose PI loop gives the law's torques, which axes were clipped)."""
         angles, eta_dot = X[0:3], Xdot[0:3]

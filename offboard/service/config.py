@@ -17,7 +17,17 @@ from offboard.service.liftoff import GROUND_MODES
 from offboard.service.watchdog import WatchdogConfig
 
 LEVELS = ("auto", "torque", "attitude", "rate", "position")
-ATTITUDE_LAWS = ("inverted", "desired")
+ATTITUDE_LAWS = ("auto", "inverted", "desired")
+
+
+def resolve_attitude_law(law: str, autopilot_kind: str) -> str:
+    """auto: "inverted" on the built-in sim and PX4, "desired" on ArduPilot. ArduPilot shapes its attitude and rate
+    targets (input_shaping_angle with ATC_INPUT_TC and the ATC_ACCEL_*_MAX limits; its rate input is integrated into
+    an attitude target, AC_AttitudeControl.cpp), which the P / PI model inverted leaves out: on ArduCopter SITL the
+    inverted law left the path within 2 s, the desired one flew the circle (docs/inner-loop.md, "ArduCopter SITL")."""
+    if law != "auto":
+        return law
+    return "desired" if autopilot_kind == "ardupilot" else "inverted"
 ACCELERATIONS = ("imu", "differenced")
 INNER_LOOPS = ("auto", "identified")
 HOVER_ESTIMATES = ("auto", "on", "off")
@@ -39,9 +49,10 @@ class ServiceConfig:
     vehicle: str | Path | Vehicle = "rolling-spider"   # built-in name or TOML file (what the controller models)
     rate: float = 200.0                    # Hz, loop rate (up to 1 kHz)
     level: str = "auto"                    # auto: torque on the built-in sim, attitude on PX4 / ArduPilot
-    attitude_law: str = "inverted"         # the attitude level: "inverted" flies the law's torques through the
+    attitude_law: str = "auto"             # the attitude level: "inverted" flies the law's torques through the
                                            # autopilot's loops inverted (offboard/inner_loop); "desired" sends the
-                                           # law's desired attitude for the autopilot to track (its torques unused)
+                                           # law's desired attitude for the autopilot to track (its torques unused);
+                                           # auto: inverted on the sim and PX4, desired on ArduPilot
     name: str = "v1"                       # the vehicle's name in the zenoh key space
     sysid: int | None = None               # None: the first vehicle heard
     lockstep: bool = False

@@ -83,7 +83,7 @@ def make_adapter(svc):
             adapter = TorqueAdapter.from_params(svc.params, target=target, clock=clock)
         elif level in ("attitude", "rate"):
             ardu = kind == "ardupilot"
-            inverted = level == "rate" or cfg.attitude_law == "inverted"
+            inverted = level == "rate" or svc.attitude_law == "inverted"
             if level == "rate":
                 cls = ArduPilotRateAdapter if ardu else RateAdapter
             elif inverted:
@@ -99,6 +99,12 @@ def make_adapter(svc):
                               "with GUID_OPTIONS bit 3)")
             svc.params.update(values)
             extra = {}
+            if inverted and ardu:
+                svc.event("ArduPilot shapes its attitude and rate targets (ATC_INPUT_TC, ATC_ACCEL_*_MAX; its rate "
+                          "input is integrated into an attitude target), which the inverted P / PI model leaves out: "
+                          f"at the {level} level {'with --attitude-law inverted ' if level == 'attitude' else ''}"
+                          "ArduCopter SITL left the path within 2 s (docs/inner-loop.md); --level attitude with the "
+                          "desired law (the default there) flies", "warning")
             if inverted:
                 v = svc.vehicle
                 svc.inner_loop = inner_loop_model(svc)

@@ -195,6 +195,7 @@ class ControlPeriod:
         self.inner_loop_choice = "auto"        # "auto": fly the parameters' model, the fit only for a default one
         self.hover_estimator = None            # HoverThrustEstimator at the attitude and rate levels (the service)
         self._hover_flown = False
+        self._autopilot_flew = False           # the last period was the autopilot's own take-off (AUTOPILOT_FLIES)
         self._ident_countdown = 1
         self.want_records = False              # build a PeriodRecord for telemetry
         self.t = 0.0                           # service time of the last period (s)
@@ -232,7 +233,11 @@ class ControlPeriod:
                 raised = self._fail_safe(v_track.reason)
         cmd, repeat = None, False
         adapter = self.adapter
-        if self.phase in AUTOPILOT_FLIES and not self.failsafe:
+        autopilot_flies = self.phase in AUTOPILOT_FLIES
+        if self._autopilot_flew and not autopilot_flies:
+            self._hand_over()
+        self._autopilot_flew = autopilot_flies
+        if autopilot_flies and not self.failsafe:
             msgs = []
         elif stale or ref is None:
             msgs = adapter.hold(st, "state stale")[0]
@@ -379,6 +384,15 @@ class ControlPeriod:
         if vt != self._liftoff_vt or not math.isfinite(vt):       # one feed per measurement, not per period
             self._liftoff_vt = vt
             self.liftoff.feed(-float(st.X[5]))
+
+    def _hand_over(self) -> None:
+        """The autopilot's own take-off is over and the stack flies from here: it starts afresh in the air (its
+        compensator's Gamma(t - tau) would difference the ground against the air), and so does the model of the
+        autopilot's rate integrator (what it integrated during its own climb is its own)."""
+        self.controller.reset()
+        inner = getattr(self.adapter, "inner", None)
+        if inner is not None:
+            inner.reset()
 
     def _reset_compensator(self) -> None:
         """Start the compensator afresh at liftoff (ground_compensator="reset-at-liftoff"), or every period

@@ -250,7 +250,7 @@ def inner_loop_fields(svc) -> dict:
     """The status topic's level and inner-loop fields (StatusMsg 1.3): the model the inversion flies, and the one
     identified in flight (NaN until it fits)."""
     nan3 = [math.nan] * 3
-    out = {"level": svc.level or "", "attitude_law": svc.config.attitude_law if svc.level == "attitude" else ""}
+    out = {"level": svc.level or "", "attitude_law": svc.attitude_law if svc.level == "attitude" else ""}
     inner = getattr(svc.adapter, "inner", None) if svc.adapter is not None else None
     if inner is not None:
         m = inner.model

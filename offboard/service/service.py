@@ -43,7 +43,7 @@ from offboard.inner_loop.identify import LoopIdentifier
 from offboard.model.vehicle import Vehicle, load_vehicle
 from offboard.service.actions import Actions
 from offboard.service.clocks import LockstepClock, VirtualLoop
-from offboard.service.config import AIRBORNE_HEIGHT, ConfigError, ServiceConfig, ServiceError
+from offboard.service.config import AIRBORNE_HEIGHT, ConfigError, ServiceConfig, ServiceError, resolve_attitude_law
 from offboard.service.connect import identify, make_adapter, reports_applied, request_streams, wait_for_streams
 from offboard.service.flight_plan import FlightPlan
 from offboard.service.loop import FixedRateLoop, LoopTick
@@ -156,7 +156,13 @@ class OffboardService(Actions):
         """The attitude level with the desired-attitude law: the autopilot flies the attitude (known once the
         adapter is made; an explicit --level attitude is known at once)."""
         level = getattr(self, "level", "") or self.config.level
-        return level == "attitude" and self.config.attitude_law == "desired"
+        return level == "attitude" and self.attitude_law == "desired"
+
+    @property
+    def attitude_law(self) -> str:
+        """The attitude law flown: --attitude-law, with auto resolved once the autopilot is known."""
+        autopilot = getattr(self, "autopilot", None)
+        return resolve_attitude_law(self.config.attitude_law, autopilot.kind if autopilot is not None else "")
 
     @property
     def reads_imu(self) -> bool:
