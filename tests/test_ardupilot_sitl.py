@@ -50,9 +50,8 @@ pytestmark = [
 ]
 
 
-@pytest.mark.parametrize(("level", "stack"), [("attitude", "hpc-erlsm"), ("rate", "hpc-erlsm"),
-                                              ("position", "erlsm")])
-def test_flies_the_circle_started_right_after_boot(tmp_path, level, stack):
+def _fly(tmp_path, level: str, stack: str):
+    """(exit status, the --json result or None, the service's output) of one flight against a fresh SITL."""
     if not _unshare_works():
         pytest.skip("unshare --net is not permitted here")
     defaults = _defaults()
@@ -67,11 +66,28 @@ def test_flies_the_circle_started_right_after_boot(tmp_path, level, stack):
     run = subprocess.run(["unshare", "--net", "bash", "-c", script], cwd=tmp_path, capture_output=True, text=True,
                          timeout=300)
     print(run.stdout[-3000:])
-    assert run.returncode == 0, (run.returncode, run.stdout[-3000:], run.stderr[-3000:],
-                                 (tmp_path / "sitl.log").read_text()[-2000:])
-    out = json.loads(result.read_text())
+    out = json.loads(result.read_text()) if result.exists() else None
+    return run.returncode, out, run.stdout + run.stderr + (tmp_path / "sitl.log").read_text()[-2000:]
+
+
+# the attitude level flies the desired-attitude law there (--attitude-law auto); the rate level the inverted model
+@pytest.mark.parametrize(("level", "stack"), [("attitude", "hpc-erlsm"), ("attitude", "tluc-erlsm"),
+                                              ("rate", "erlsm"), ("position", "erlsm")])
+def test_flies_the_circle_started_right_after_boot(tmp_path, level, stack):
+    rc, out, text = _fly(tmp_path, level, stack)
+    assert rc == 0, (rc, text[-4000:])
     print(level, stack, out["rms"], out["max_position_error_m"])
     assert out["completed"] and out["reason"] == "done", out
     assert out["level"] == level
     assert out["mission_s"] >= 5.0, out["mission_s"]     # from the air: the circle after the move to its start
     assert all(out["rms"][a] < RMS_BOUND for a in ("x", "y", "z")), out["rms"]
+
+
+def test_a_stack_that_cannot_fly_there_fails_safely_and_says_so(tmp_path):
+    # measured: the compensated stacks at the rate level leave the path on ArduCopter (the inverted model does
+    # not fit its shaped loops, docs/inner-loop.md); the run must land, disarm and exit 1, never 0
+    rc, out, text = _fly(tmp_path, "rate", "hpc-erlsm")
+    assert rc == 1, (rc, text[-4000:])
+    assert "ArduPilot shapes its attitude and rate targets" in text        # the warning at the start
+    assert "failsafe" in text and "disarmed" in text, text[-4000:]
+    assert out is not None and not out["completed"] and out["reason"].startswith("failsafe"), out

@@ -23,8 +23,9 @@ ATTITUDE_LAWS = ("auto", "inverted", "desired")
 def resolve_attitude_law(law: str, autopilot_kind: str) -> str:
     """auto: "inverted" on the built-in sim and PX4, "desired" on ArduPilot. ArduPilot shapes its attitude and rate
     targets (input_shaping_angle with ATC_INPUT_TC and the ATC_ACCEL_*_MAX limits; its rate input is integrated into
-    an attitude target, AC_AttitudeControl.cpp), which the P / PI model inverted leaves out: on ArduCopter SITL the
-    inverted law left the path within 2 s, the desired one flew the circle (docs/inner-loop.md, "ArduCopter SITL")."""
+    an attitude target, AC_AttitudeControl.cpp), which the P / PI model inverted leaves out: on ArduCopter SITL erlsm
+    flew the inverted law but hpc-erlsm left the path within 3 s; the desired law flew every Ch. 3 / 4 stack
+    (docs/inner-loop.md, "ArduCopter SITL")."""
     if law != "auto":
         return law
     return "desired" if autopilot_kind == "ardupilot" else "inverted"

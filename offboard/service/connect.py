@@ -103,8 +103,9 @@ def make_adapter(svc):
                 svc.event("ArduPilot shapes its attitude and rate targets (ATC_INPUT_TC, ATC_ACCEL_*_MAX; its rate "
                           "input is integrated into an attitude target), which the inverted P / PI model leaves out: "
                           f"at the {level} level {'with --attitude-law inverted ' if level == 'attitude' else ''}"
-                          "ArduCopter SITL left the path within 2 s (docs/inner-loop.md); --level attitude with the "
-                          "desired law (the default there) flies", "warning")
+                          "on ArduCopter SITL erlsm flew the circle but the compensated stacks (hpc-*, tluc-erlsm) "
+                          "left the path within 3 s (docs/inner-loop.md, 'ArduCopter SITL'); --level attitude with "
+                          "the desired law (the default there) flies them all", "warning")
             if inverted:
                 v = svc.vehicle
                 svc.inner_loop = inner_loop_model(svc)
