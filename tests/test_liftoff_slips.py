@@ -10,8 +10,9 @@ with, and fly without the service's measurement sync and with the compensator ru
 (ground_compensator="run"), as the hover harness (tests/test_adapters.py) and the filter's first study did: the
 sync corrects these slips itself (tests/test_measurement_sync.py), so with it neither form shows them. They
 difference the measured velocity (acceleration="differenced"), where a slip misplaces the interval; read from
-the accelerometer (acceleration="imu", the service's default) three of the four leave even the unfiltered HPC
-within 2 mm (test_the_accelerometer_rides_out_most_slips_and_the_filter_the_rest)."""
+the accelerometer (acceleration="imu", the service's default) the vehicle's late step leaves even the unfiltered
+HPC within 1 cm; the late service periods still need the filter
+(test_the_accelerometer_rides_out_the_vehicles_slip_and_the_filter_the_rest)."""
 
 from __future__ import annotations
 
@@ -37,10 +38,11 @@ def test_the_flown_form_filters_and_the_printed_form_does_not():
         HierarchicalCompensator(p, filter_hz="auto")
 
 
-# (which, period after the takeoff started, s late): measured sideways with the unfiltered HPC 19.6 cm, 18.4 cm,
-# 26.0 cm, 57.3 cm; with the flown filter 0.11-0.16 cm (a sweep of every other period of the first 0.4 s,
-# 2026-12-21: 23 of 120 slips flew the unfiltered form more than 5 cm off, none the flown one more than 0.2 cm)
-SLIPS = [("vehicle", 22, 0.0015), ("vehicle", 32, 0.003), ("vehicle", 38, 0.003), ("loop", 20, 0.0045)]
+# (which, period after the takeoff started, s late): measured sideways with the unfiltered HPC 22.8, 26.5, 69.1,
+# 60.1 cm; with the flown filter 0.08-0.10 cm (benchmarks/experiments/liftoff_sweep.py over every other period of
+# the first 0.4 s, 2026-12-22: 12 of 123 slips flew the unfiltered form more than 5 cm off, none the flown one more
+# than 0.13 cm; the sweep of 2026-12-21 found other periods, before the sim sent HIGHRES_IMU ahead of its state)
+SLIPS = [("vehicle", 36, 0.003), ("loop", 22, 0.0045), ("loop", 26, 0.0045), ("loop", 34, 0.0045)]
 
 
 @pytest.mark.parametrize("slip", SLIPS)
@@ -53,16 +55,16 @@ def test_one_slip_at_liftoff(slip):
     assert unfiltered["h_max"] > 0.10, unfiltered
 
 
-# the unfiltered HPC with the accelerometer, measured sideways (2026-12-21): 0.12, 0.20, 85.6, 0.18 cm
-IMU_UNFILTERED_OFF = [False, False, True, False]
+# the unfiltered HPC with the accelerometer, measured sideways (2026-12-22): 0.81, 83.4, 127.8, 114.3 cm
+IMU_UNFILTERED_OFF = [False, True, True, True]
 
 
 @pytest.mark.parametrize(("slip", "still_off"), list(zip(SLIPS, IMU_UNFILTERED_OFF, strict=True)))
-def test_the_accelerometer_rides_out_most_slips_and_the_filter_the_rest(slip, still_off):
+def test_the_accelerometer_rides_out_the_vehicles_slip_and_the_filter_the_rest(slip, still_off):
     """The translational Gamma(t - tau) from the accelerometer (tde.py, "imu") is the acceleration of the period
-    the vehicle really flew, whatever the service's timing: three of the four slips no longer kick the unfiltered
-    HPC sideways. The attitude channels still difference the gyro, and the fourth slip lands there: the flown
-    form's filter is still what rides it out."""
+    the vehicle really flew, whatever the service's timing: the vehicle's late step no longer kicks the unfiltered
+    HPC sideways. The attitude channels still difference the gyro, and a late service period lands there: the
+    flown form's filter is still what rides those out."""
     kw = {**HARNESS, "acceleration": "imu"}
     unfiltered = takeoff_hover("hpc-erlsm", hover_s=HOVER_S, timing=Timing(slips=(slip,)),
                                controller_options={"filter_hz": None, **SIGN}, **kw)

@@ -9,6 +9,10 @@ Finding (2026-12-21, virtual, no measurement sync, the compensator run from the 
 of the first 0.4 s): with the HPC unfiltered 23 of 120 single slips flew it more than 5 cm sideways (vehicle step
 1.5 ms late at periods 22, 30, 32; 3 ms at 22, 30, 32, 38, 64, 66, 78; a service period 4.5 ms late at 20, 34-44,
 54-60, 66, 72, 78: 5.1-57.3 cm), with the flown 10 Hz filter none more than 0.16 cm (tests/test_liftoff_slips.py).
+
+Again 2026-12-22, the same flights differencing the velocity (--acceleration differenced), after the sim began to
+send HIGHRES_IMU ahead of its state: 12 of 123 (vehicle 1.5 ms: none; 3 ms at 36; a service period 4.5 ms late at
+22-38, 58, 70: 6.1-69.1 cm), the flown form at most 0.13 cm.
 """
 
 from __future__ import annotations
@@ -36,10 +40,13 @@ def main(argv=None):
     ap.add_argument("--option", action="append", default=[], help="controller override key=json (the studied form)")
     ap.add_argument("--no-sync", action="store_true")
     ap.add_argument("--ground", default="auto")
+    ap.add_argument("--acceleration", default="imu", choices=("imu", "differenced"),
+                    help="the compensators' translational acceleration (the service's --acceleration)")
     a = ap.parse_args(argv)
     print(machine_line(machine()), flush=True)
     opts = parse_options(a.option)
-    kw = {"hover_s": a.hover, "measurement_sync": not a.no_sync, "ground_compensator": a.ground}
+    kw = {"hover_s": a.hover, "measurement_sync": not a.no_sync, "ground_compensator": a.ground,
+          "acceleration": a.acceleration}
     bad = 0
     n = 0
     for k in range(a.first, a.last + 1, a.step):
@@ -48,7 +55,8 @@ def main(argv=None):
         n += 1
         if r["h_max"] > a.bound:
             bad += 1
-            flown = takeoff_hover(a.controller, timing=timing, **kw)
+            flown = takeoff_hover(a.controller, timing=timing, controller_options={
+                k: v for k, v in opts.items() if k != "filter_hz"}, **kw)
             print(f"{a.kind} {k} {a.ms:g} ms: {r['h_max'] * 100:.1f} cm sideways; the flown form "
                   f"{flown['h_max'] * 100:.2f} cm", flush=True)
     print(f"{bad} of {n} slips flew {opts} more than {a.bound * 100:g} cm off")
