@@ -41,7 +41,8 @@ def test_the_flown_form_filters_and_the_printed_form_does_not():
 # (which, period after the takeoff started, s late): measured sideways with the unfiltered HPC 22.8, 26.5, 69.1,
 # 60.1 cm; with the flown filter 0.08-0.10 cm (benchmarks/experiments/liftoff_sweep.py over every other period of
 # the first 0.4 s, 2026-12-22: 12 of 123 slips flew the unfiltered form more than 5 cm off, none the flown one more
-# than 0.13 cm; the sweep of 2026-12-21 found other periods, before the sim sent HIGHRES_IMU ahead of its state)
+# than 0.13 cm; the sweep of 2026-12-21 found other periods: the sim changed since, most likely its HIGHRES_IMU
+# sent ahead of the state, which moves the arrival events; not bisected)
 SLIPS = [("vehicle", 36, 0.003), ("loop", 22, 0.0045), ("loop", 26, 0.0045), ("loop", 34, 0.0045)]
 
 

@@ -10,9 +10,9 @@ of the first 0.4 s): with the HPC unfiltered 23 of 120 single slips flew it more
 1.5 ms late at periods 22, 30, 32; 3 ms at 22, 30, 32, 38, 64, 66, 78; a service period 4.5 ms late at 20, 34-44,
 54-60, 66, 72, 78: 5.1-57.3 cm), with the flown 10 Hz filter none more than 0.16 cm (tests/test_liftoff_slips.py).
 
-Again 2026-12-22, the same flights differencing the velocity (--acceleration differenced), after the sim began to
-send HIGHRES_IMU ahead of its state: 12 of 123 (vehicle 1.5 ms: none; 3 ms at 36; a service period 4.5 ms late at
-22-38, 58, 70: 6.1-69.1 cm), the flown form at most 0.13 cm.
+Again 2026-12-22, the same flights differencing the velocity (--acceleration differenced), after the sim changed
+(most likely its HIGHRES_IMU ahead of the state; not bisected): 12 of 123 (vehicle 1.5 ms: none; 3 ms at 36; a
+service period 4.5 ms late at 22-38, 58, 70: 6.1-69.1 cm), the flown form at most 0.13 cm.
 """
 
 from __future__ import annotations
