@@ -156,14 +156,32 @@ def _rms_row(rms) -> str:
     return "  ".join(f"{v:9.5f}" for v in r[3:6]) + "   " + "  ".join(f"{v:8.5f}" for v in r[0:3])
 
 
+def rms_text(rms) -> str:
+    """'RMS x .. y .. z .. m' of a flight's position error, or what stands for it when no period was measured (a
+    flight that failed before its mission: no 'RMS x nan')."""
+    r = np.asarray(rms, float)
+    if not np.all(np.isfinite(r[3:6])):
+        return "no RMS (no period of the mission was flown)"
+    return f"RMS x {r[3]:.4f} y {r[4]:.4f} z {r[5]:.4f} m"
+
+
+def refusals_text(svc) -> str:
+    """', N measurements refused (cause n, ...)' when the vehicle sent some the service refused, else ''."""
+    refused = {k: v for k, v in svc.assembler.refused.items() if v}
+    if not refused:
+        return ""
+    return (f", {sum(refused.values())} measurements refused ("
+            + ", ".join(f"{k} {v}" for k, v in refused.items()) + ")")
+
+
 def result_line(svc, mission: str, controller: str, result) -> str:
     """The line `up` (and `offboard --stay`) prints when the first mission is done and the vehicle hovers on."""
     ls = svc.loop.stats()
-    return (f"{mission} with {controller}: {'completed' if result.completed else result.reason}; RMS x "
-            f"{result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m; loop {ls['achieved_hz']:.1f} Hz, "
+    return (f"{mission} with {controller}: {'completed' if result.completed else result.reason}; "
+            f"{rms_text(result.rms)}; loop {ls['achieved_hz']:.1f} Hz, "
             f"jitter p99 {ls['jitter_ms']['p99']:.3f} ms, {ls['missed_deadlines']} missed, {svc.waits} periods "
             f"waited for their measurement, {svc.repeats} went without, {svc.input_corrections} applied-input "
-            "corrections; hovering, Ctrl-C lands and stops")
+            f"corrections{refusals_text(svc)}; hovering, Ctrl-C lands and stops")
 
 
 def _serve_until_stopped(svc) -> None:
@@ -264,9 +282,13 @@ def offboard_main(argv) -> int:
         if args.stay:
             print(result_line(svc, args.mission, args.controller, result), flush=True)
             _serve_until_stopped(svc)                     # hovering, serving commands
-        print(f"{'completed' if result.completed else 'FAILED: ' + result.reason}; mission RMS over "
-              f"{result.mission_s:.1f} s: x {result.rms[3]:.4f} y {result.rms[4]:.4f} z {result.rms[5]:.4f} m, "
-              f"phi {result.rms[0]:.4f} theta {result.rms[1]:.4f} psi {result.rms[2]:.4f} rad", flush=True)
+        outcome = 'completed' if result.completed else 'FAILED: ' + result.reason
+        if np.all(np.isfinite(result.rms)):
+            print(f"{outcome}; mission RMS over {result.mission_s:.1f} s: x {result.rms[3]:.4f} y {result.rms[4]:.4f} "
+                  f"z {result.rms[5]:.4f} m, phi {result.rms[0]:.4f} theta {result.rms[1]:.4f} psi "
+                  f"{result.rms[2]:.4f} rad{refusals_text(svc)}", flush=True)
+        else:
+            print(f"{outcome}; {rms_text(result.rms)}{refusals_text(svc)}", flush=True)
         if args.json:
             Path(args.json).write_text(json.dumps({
                 "completed": result.completed, "reason": result.reason, "controller": args.controller,

@@ -22,7 +22,8 @@ against two fixed-rate timelines whose timing `Timing` sets, each fault seeded a
   `setpoint_delay` later, in time for the next step. `measurement_late`: a step's telemetry arrives after the
   service's next period (the period finds no new measurement); `measurement_loss`: it never arrives;
   `measurement_repeat`: it arrives twice; `setpoint_late`: a period's setpoint reaches the vehicle after its next
-  step (the vehicle holds the previous one a period longer); `link_delay` / `link_jitter`: both ways. Sensor
+  step (the vehicle holds the previous one a period longer); `link_delay` / `link_jitter`: both ways;
+`field_lies`: a vehicle that lies, each state field NaN, inf or 1e30 with this probability (STATE_FIELDS). Sensor
   noise and the thesis's perturbations are the vehicle's own parameters (`params`, docs/sim-parameters.md).
 
 Lockstep: the vehicle steps once per setpoint (as `quadstation sim --lockstep`), each of its datagrams takes one
@@ -67,10 +68,12 @@ class Timing:
     link_jitter: float = 0.0           # s, uniform 0..this added to every datagram, both ways
     slips: tuple = ()                  # (("vehicle" | "loop", k, s), ...): the k-th vehicle step / service period
                                        # after the current plan started is s late, on top of the draws
+    field_lies: float = 0.0            # probability that each state field the vehicle sends (STATE_FIELDS) is a
+                                       # lie: NaN, inf or 1e30 in equal shares (a vehicle that lies, issue 14)
 
     def __post_init__(self):
         for name in ("vehicle_late", "loop_late", "measurement_late", "measurement_loss", "measurement_repeat",
-                     "setpoint_late"):
+                     "setpoint_late", "field_lies"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 raise ValueError(f"Timing.{name} is a probability in [0, 1] (got {v!r})")
@@ -83,6 +86,16 @@ class Timing:
                     and math.isfinite(slip[2]) and slip[2] >= 0):
                 raise ValueError(f"Timing.slips: each is ('vehicle' | 'loop', period >= 0, seconds >= 0) (got "
                                  f"{slip!r})")
+
+
+# The fields of the state messages a lying vehicle corrupts (Timing.field_lies), by message type.
+STATE_FIELDS = {
+    "ATTITUDE": ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"),
+    "LOCAL_POSITION_NED": ("x", "y", "z", "vx", "vy", "vz"),
+    "ODOMETRY": ("x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed", "yawspeed"),
+    "HIGHRES_IMU": ("xacc", "yacc", "zacc"),
+}
+LIES = (math.nan, math.inf, 1e30)
 
 
 def _msgid(frame: bytes) -> int:
@@ -113,7 +126,8 @@ class VirtualWorld:
         self.service_link: Link | None = None
         self.services: list[OffboardService] = []
         self.counts = {"vehicle_late": 0, "loop_late": 0, "measurement_late": 0, "measurement_lost": 0,
-                       "measurement_repeated": 0, "setpoint_late": 0}
+                       "measurement_repeated": 0, "setpoint_late": 0, "field_lies": 0}
+        self._liar = None                # the parser a lying vehicle re-reads its datagrams with (Timing.field_lies)
 
     # --- the timing draws ----------------------------------------------------------------------------------------
     def _late(self, p: float, what: str) -> float:
@@ -154,8 +168,37 @@ class VirtualWorld:
             if t.measurement_repeat > 0 and self.rng.random() < t.measurement_repeat:
                 self.counts["measurement_repeated"] += 1
                 copies = 2
+        if t.field_lies > 0:
+            data = self._lie(data)
         for _ in range(copies):
             self.clock.call_later(delay, lambda: self._to_service(data))
+
+    def _lie(self, data: bytes) -> bytes:
+        """The datagram with each state field (STATE_FIELDS) replaced by NaN, inf or 1e30 with probability
+        Timing.field_lies, re-framed with the vehicle's own header (system, component, sequence) and a good CRC:
+        what a vehicle whose estimator lies sends, not a corrupt frame."""
+        from pymavlink.dialects.v20 import common as mavlink2
+
+        if self._liar is None:
+            self._liar = mavlink2.MAVLink(None)
+            self._liar.robust_parsing = True
+        msgs = self._liar.parse_buffer(data) or []
+        out = bytearray()
+        for msg in msgs:
+            fields = STATE_FIELDS.get(msg.get_type())
+            lied = False
+            for name in fields or ():
+                if self.rng.random() < self.timing.field_lies:
+                    setattr(msg, name, LIES[int(self.rng.integers(len(LIES)))])
+                    self.counts["field_lies"] += 1
+                    lied = True
+            if not lied:
+                out += msg.get_msgbuf()
+                continue
+            framer = mavlink2.MAVLink(None, srcSystem=msg.get_srcSystem(), srcComponent=msg.get_srcComponent())
+            framer.seq = msg.get_seq()
+            out += msg.pack(framer)
+        return bytes(out)
 
     def _to_service(self, data: bytes) -> None:
         if self.service_link is not None:

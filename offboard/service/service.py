@@ -59,6 +59,7 @@ POSITION_CHANNELS = (0, 0, 0, 1, 1, 1)    # the estimate on x, y, z only (the de
 DEFAULT_VEHICLE = "rolling-spider"
 PHASE_CHECK = 200            # periods between checks of the loop's phase against the vehicle's telemetry
 PHASE_GUARD = 0.0015         # s: the latest point of the vehicle's period our step may start at
+REFUSAL_REPORT = 1.0         # s between the warnings that measurements were refused
 LOCKSTEP_START = 5.0         # s for a lockstep vehicle to answer the first setpoint with ODOMETRY
 
 
@@ -99,6 +100,7 @@ class OffboardService(Actions):
         self.link_ok = False
         self.publisher: Publisher | None = Publisher(self) if config.telemetry else None
         self._t_att: float | None = None
+        self._refused_reported, self._refused_seen, self._refusal_report_t = 0, {}, -math.inf
         self._lockstep_lock = threading.RLock()   # _step sends (and counts) its setpoint inside a period
         self._lockstep_vt = -1
         self._lockstep_ticks = 0
@@ -407,6 +409,7 @@ class OffboardService(Actions):
             m = Measurement(st, stale, self.assembler.measured_at(), self.assembler.used_arrival,
                             self._applied_report)
         tick.mark("state")
+        self._report_refusals(now)
         if self._phase_watch and self._t_att is not None:
             self._watch_phase(tick)
         out = cp.step(tick.t, m, tick.mark)
@@ -422,6 +425,23 @@ class OffboardService(Actions):
         if out.record is not None and self.publisher is not None:
             self.publisher.queue(out.record)
         tick.mark("telemetry")
+
+    def _report_refusals(self, now: float) -> None:
+        """A warning, at most once per REFUSAL_REPORT s, when the vehicle sent implausible measurements: how many,
+        by cause (offboard.service.state.BOUNDS). The period flies on the last good state meanwhile; refusals
+        for longer than the staleness bound are the stale-state failsafe's (ControlPeriod)."""
+        refused = self.assembler.refused
+        total = sum(refused.values())
+        if total < self._refused_reported:              # the assembler was reset (a new connection)
+            self._refused_reported, self._refused_seen = 0, {}
+        if total == self._refused_reported or now - self._refusal_report_t < REFUSAL_REPORT:
+            return
+        new = {k: v - self._refused_seen.get(k, 0) for k, v in refused.items()}
+        causes = ", ".join(f"{k} {v}" for k, v in new.items() if v)
+        n = total - self._refused_reported
+        self.event(f"refused {n} measurement{'s' if n != 1 else ''} from the vehicle ({causes}); flying on the last "
+                   "good state", "warning")
+        self._refused_reported, self._refused_seen, self._refusal_report_t = total, dict(refused), now
 
     def _await_measurement(self, tick: LoopTick) -> None:
         """A period whose measurement has not arrived yet (the vehicle's step or its telemetry ran late) waits for
@@ -515,7 +535,7 @@ class OffboardService(Actions):
                 "failsafe": self.failsafe, "link": "ok" if self.link_ok else "lost",
                 "mission": plan.name if plan is not None else "",
                 "progress": plan.progress(self.t) if plan is not None else math.nan, "t": self.t,
-                "rms": self.rms.value().tolist()}
+                "rms": self.rms.value().tolist(), "refused": dict(self.assembler.refused)}
 
     # --- failsafe ----------------------------------------------------------------------------------------------------
     def _fail_safe(self, reason: str) -> None:

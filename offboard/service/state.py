@@ -17,11 +17,15 @@ timestamp:
   imu_max_skew s of the attitude it is rotated with (the service: half a period, so that it is the same
   vehicle step); otherwise None (counted in .imu_missing).
 The yaw is unwrapped (continuous across +-pi) so that differences of psi (the compensators' delayed
-estimates) never see a 2 pi jump. A message with a non-finite field is dropped (counted in .rejected);
-one whose vehicle timestamp is older than the last one of the same message kind and source by less than
-REORDER_WINDOW s is an out-of-order datagram and is dropped (counted in .out_of_order); a larger step back
-is a vehicle reboot and is accepted. The yaw is unwrapped for continuity only: the stack kernel wraps the
-yaw error itself.
+estimates) never see a 2 pi jump. An implausible message is refused and counted by cause in .refused:
+"non-finite" (a NaN or inf field), "out of bounds" (a field beyond BOUNDS: no multicopter is there, e.g. the
+1e30 m a lying vehicle sent), "frame" (an ODOMETRY frame other than local NED/FRD); .rejected is their sum. The
+caller flies on the last good sample, and a source refused for longer than its staleness bound goes stale (the
+service's failsafe). A jump within the bounds is not refused: an estimator's reset moves the position by metres
+at once, and refusing it would ground the vehicle on a real autopilot. A message whose vehicle timestamp is
+older than the last one of the same message kind and source by less than REORDER_WINDOW s is an out-of-order
+datagram and is refused (.refused["out of order"], also .out_of_order); a larger step back is a vehicle reboot
+and is accepted. The yaw is unwrapped for continuity only: the stack kernel wraps the yaw error itself.
 """
 
 from __future__ import annotations
@@ -36,6 +40,16 @@ from offboard.model.rotation import body_to_euler_rates_scalar, rotate_body_to_n
 from offboard.types import State
 
 REORDER_WINDOW = 1.0     # s of vehicle time: an older timestamp within this is a reordered datagram
+# The physical bounds of a sample, per source and field (SI): beyond them the field is a lie or a corrupt frame.
+# Angles: roll and pitch within +-pi and the yaw within +-2 pi (MAVLink's is +-pi, some send 0..2 pi); body rates
+# within 35 rad/s (2000 deg/s, a gyro's usual full scale); positions within 100 km of the local origin; velocities
+# within 100 m/s; the specific force within 160 m/s^2 (16 g, an accelerometer's usual full scale).
+BOUNDS = {
+    "attitude": (math.pi + 1e-6, math.pi + 1e-6, 2.0 * math.pi + 1e-6, 35.0, 35.0, 35.0),
+    "position": (1e5, 1e5, 1e5, 100.0, 100.0, 100.0),
+    "imu": (160.0, 160.0, 160.0),
+}
+REFUSALS = ("non-finite", "out of bounds", "frame", "out of order")
 SOURCES = ("attitude", "position")
 _BODY_FRAMES = (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_BODY_NED, mavlink2.MAV_FRAME_BODY_OFFSET_NED)
 
@@ -53,6 +67,15 @@ class Sample:
 def _all_finite(vals) -> bool:
     isfinite = math.isfinite
     return all(isfinite(v) for v in vals)
+
+
+def implausible(vals, bounds) -> str:
+    """Why a sample is refused: "non-finite", "out of bounds" (a field beyond its bound), or "" if it is plausible."""
+    if not _all_finite(vals):
+        return "non-finite"
+    if any(abs(v) > b for v, b in zip(vals, bounds, strict=True)):
+        return "out of bounds"
+    return ""
 
 
 def euler_from_quaternion(q) -> np.ndarray:
@@ -82,8 +105,7 @@ class StateAssembler:
         self.imu: Sample | None = None
         self.imu_missing = 0
         self.sources: dict[str, Sample | None] = dict.fromkeys(SOURCES)
-        self.rejected = 0
-        self.out_of_order = 0
+        self.refused = dict.fromkeys(REFUSALS, 0)
         self.accepted = 0
         self.used_arrival: float | None = None        # newest arrival among the messages of the last state()
         self.used_oldest_arrival: float | None = None
@@ -94,6 +116,20 @@ class StateAssembler:
     def reset(self) -> None:
         self.__init__(self.system, use_odometry=self.use_odometry, unwrap_yaw=self.unwrap_yaw,
                       read_imu=self.read_imu, g=self.g, imu_max_skew=self.imu_max_skew)
+
+    @property
+    def rejected(self) -> int:
+        """Implausible messages refused (non-finite, out of bounds, frame)."""
+        r = self.refused
+        return r["non-finite"] + r["out of bounds"] + r["frame"]
+
+    @property
+    def out_of_order(self) -> int:
+        return self.refused["out of order"]
+
+    def _refuse(self, cause: str) -> bool:
+        self.refused[cause] += 1
+        return False
 
     # --- input --------------------------------------------------------------------------------------------
     def update(self, msg, t_received: float) -> bool:
@@ -107,9 +143,9 @@ class StateAssembler:
             if not self.read_imu:
                 return False
             vals = [msg.xacc, msg.yacc, msg.zacc]
-            if not _all_finite(vals):
-                self.rejected += 1
-                return False
+            why = implausible(vals, BOUNDS["imu"])
+            if why:
+                return self._refuse(why)
             self.imu = Sample(vals, float(t_received), msg.time_usec * 1e-6, kind)
             return True
         if kind == "ATTITUDE":
@@ -121,8 +157,7 @@ class StateAssembler:
         if not self.use_odometry:
             return False
         if msg.frame_id not in (mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_FRD):
-            self.rejected += 1
-            return False
+            return self._refuse("frame")
         ang = euler_from_quaternion(msg.q)
         vt = msg.time_usec * 1e-6
         phi, theta, psi = float(ang[0]), float(ang[1]), float(ang[2])
@@ -136,14 +171,13 @@ class StateAssembler:
         return a or p
 
     def _take(self, source: str, vals: list, t_received: float, vehicle_time: float, kind: str) -> bool:
-        if not _all_finite(vals):
-            self.rejected += 1
-            return False
+        why = implausible(vals, BOUNDS[source])
+        if why:
+            return self._refuse(why)
         key = (source, kind)                     # each message kind has its own vehicle clock
         last = self._last_vt.get(key)
         if last is not None and 0.0 < last - vehicle_time < REORDER_WINDOW:
-            self.out_of_order += 1
-            return False
+            return self._refuse("out of order")
         self._last_vt[key] = vehicle_time
         if source == "attitude" and self.unwrap_yaw:
             raw = float(vals[2])
