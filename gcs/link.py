@@ -28,6 +28,7 @@ events you did not cause, and `expect` around anything you send.
 
 from __future__ import annotations
 
+import math
 import os
 import queue
 import re
@@ -117,6 +118,8 @@ class _Udp:
     system was last heard from, anything else to every peer heard within `peer_timeout` (with one vehicle: the
     last sender, as MAVSDK's udpin); nothing is sent before a peer is heard.
     udpout: bound to an ephemeral port, sends to HOST:PORT, takes datagrams from anyone."""
+
+    datagrams = True                 # a frame never spans two reads: the parser starts afresh on each
 
     MAX_PEERS = 16
 
@@ -290,6 +293,8 @@ class MemoryTransport:
     """An in-memory transport for a driven clock (the virtual world): write() hands each frame to `sink`, and the
     world brings the peer's bytes in with Link.deliver(). Not selectable: its link never has a reader thread."""
 
+    datagrams = True                 # deliver() hands over whole datagrams, as UDP does
+
     def __init__(self, sink: Callable[[bytes], None], name: str = "memory"):
         self.sink = sink
         self.local = (name, 0)
@@ -342,7 +347,8 @@ class VehicleInfo:
 
 @dataclass(frozen=True)
 class LinkEvent:
-    kind: str                    # "vehicle-found" | "link-lost" | "link-regained" | "transport-closed"
+    kind: str                    # "vehicle-found" | "link-lost" | "link-regained" | "transport-closed" |
+                                 # "heartbeat-refused" (another autopilot under a known id: ignored)
     sysid: int
     t: float                     # the link's clock
     detail: str = ""
@@ -476,6 +482,8 @@ class Counters:
     rx_bytes: int = 0
     rx_messages: int = 0
     rx_bad: int = 0              # BAD_DATA from the parser (bad CRC, junk)
+    rx_unknown: int = 0          # frames of a message id the dialect does not know (not dispatched)
+    rx_truncated: int = 0        # datagrams that ended inside a frame (its bytes dropped, not joined to the next)
     rx_filtered: int = 0         # dropped by a receive filter
     tx_messages: int = 0
     tx_bytes: int = 0
@@ -484,6 +492,7 @@ class Counters:
     callback_errors: int = 0
     expect_dropped: int = 0
     by_type: dict = field(default_factory=dict)
+    by_system: dict = field(default_factory=dict)    # messages dispatched per source system id
 
     def as_dict(self) -> dict:
         return {k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(self).items()}
@@ -524,6 +533,8 @@ class Link:
         self._mav = M.MAVLink(None, self.sysid, self.compid)
         self._parser = M.MAVLink(None)
         self._parser.robust_parsing = True
+        self.heartbeats_refused = 0               # HEARTBEATs of another autopilot under a known system id
+        self._heartbeat_refusal_t = -math.inf
         self._send_lock = threading.Lock()
         self._sub_lock = threading.Lock()
         self._expectations: list[Expectation] = []
@@ -709,12 +720,23 @@ class Link:
             return                      # ourselves, or a ground station / companion: not a vehicle
         with self._vehicle_cond:
             info = self._vehicles.get(sid)
-            kind = None
+            kind, detail, refused = None, "", False
             if info is None:
                 info = VehicleInfo(sid, msg.get_srcComponent(), msg.autopilot, msg.type, msg.base_mode,
                                    msg.custom_mode, msg.system_status, now)
                 self._vehicles[sid] = info
                 kind = "vehicle-found"
+            elif info.link_ok and (msg.autopilot != info.autopilot or msg.get_srcComponent() != info.compid):
+                # another autopilot, or another autopilot component, under a system id we hear: a spoofer or a
+                # misconfigured second vehicle; the first one heard keeps the id while its link is up
+                self.heartbeats_refused += 1
+                refused = True
+                if now - self._heartbeat_refusal_t >= 1.0:
+                    self._heartbeat_refusal_t = now
+                    kind = "heartbeat-refused"
+                    detail = (f"a HEARTBEAT of autopilot {msg.autopilot} component {msg.get_srcComponent()} under "
+                              f"system {sid}, heard as autopilot {info.autopilot} component {info.compid}: ignored "
+                              f"({self.heartbeats_refused} so far)")
             else:
                 if not info.link_ok:
                     kind = "link-regained"
@@ -723,10 +745,11 @@ class Link:
                     msg.system_status
                 info.last_heard = now
                 info.link_ok = True
-            info.heartbeats += 1
-            self._vehicle_cond.notify_all()
+            if not refused:
+                info.heartbeats += 1
+                self._vehicle_cond.notify_all()
         if kind:
-            self._event(kind, sid)
+            self._event(kind, sid, detail)
 
     def _check_health(self, now: float) -> None:
         lost = []
@@ -802,20 +825,38 @@ class Link:
 
     def _feed(self, data: bytes, addr=None) -> None:
         self.counters.rx_bytes += len(data)
+        datagram = getattr(self._t, "datagrams", False)
         try:
             msgs = self._parser.parse_buffer(data) or []
         except Exception:
             self.counters.rx_bad += 1
-            return
+            msgs = []
+        if datagram and self._parser.buf_len() > 0:
+            # a datagram that ends inside a frame (truncated, or junk that looked like a header): over UDP the
+            # rest never comes, and kept it would swallow the start of the next datagram's good frames
+            self.counters.rx_truncated += 1
+            self._reset_parser()
         for msg in msgs:
-            if msg.get_type() == "BAD_DATA":
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
                 self.counters.rx_bad += 1
+                continue
+            if kind.startswith("UNKNOWN_"):
+                # an id the dialect has no decoder for: its CRC cannot be checked (no CRC extra), so it is as
+                # likely junk that looked like a frame as a newer message; nothing here could read it
+                self.counters.rx_unknown += 1
                 continue
             if addr is not None:
                 self._t.note(msg.get_srcSystem(), addr)
             if self._taps:
                 self._tap(msg.get_msgbuf())
             self._dispatch(msg)
+
+    def _reset_parser(self) -> None:
+        p = self._parser
+        p.buf, p.buf_index = bytearray(), 0
+        p.expected_length = M.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
 
     def _dispatch(self, msg) -> None:
         now = self.clock.now()
@@ -831,6 +872,8 @@ class Link:
                 self.counters.callback_errors += 1
         self.counters.rx_messages += 1
         self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+        sid = msg.get_srcSystem()
+        self.counters.by_system[sid] = self.counters.by_system.get(sid, 0) + 1
         self._latest[(msg.get_srcSystem(), kind)] = msg
         if kind == "HEARTBEAT":
             self._heartbeat_in(msg, now)

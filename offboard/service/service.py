@@ -368,6 +368,9 @@ class OffboardService(Actions):
         elif ev.kind == "link-regained":
             self.link_ok = True
             self.event("link regained: the vehicle is heard again; check its mode before flying on", "warning")
+        elif ev.kind == "heartbeat-refused":
+            self.event(f"{ev.detail}: another autopilot speaks under the vehicle's id (a spoofer, or two vehicles "
+                       "with one MAVLink system id)", "warning")
 
     def _lockstep_period(self, time_usec: int) -> None:
         """One period per ODOMETRY that answers the last setpoint sent. Every setpoint advances the lockstep

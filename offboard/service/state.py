@@ -106,6 +106,7 @@ class StateAssembler:
         self.imu_missing = 0
         self.sources: dict[str, Sample | None] = dict.fromkeys(SOURCES)
         self.refused = dict.fromkeys(REFUSALS, 0)
+        self.other_system = 0                        # state messages of other system ids, ignored
         self.accepted = 0
         self.used_arrival: float | None = None        # newest arrival among the messages of the last state()
         self.used_oldest_arrival: float | None = None
@@ -138,6 +139,7 @@ class StateAssembler:
         if kind not in ("ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY", "HIGHRES_IMU"):
             return False
         if self.system is not None and msg.get_srcSystem() != self.system:
+            self.other_system += 1               # another vehicle's (a fleet) or a spoofer's: not ours
             return False
         if kind == "HIGHRES_IMU":
             if not self.read_imu:
