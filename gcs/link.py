@@ -45,6 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from gcs.clock import WALL  # noqa: E402
 from gcs.realtime import RealtimeResult, check_priority, request_realtime  # noqa: E402
+from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing  # noqa: E402
 
 M = mavlink2
 URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcp://HOST:PORT", "serial:///dev/DEVICE:BAUD",
@@ -482,6 +483,7 @@ class Counters:
     rx_bytes: int = 0
     rx_messages: int = 0
     rx_bad: int = 0              # BAD_DATA from the parser (bad CRC, junk)
+    rx_unsigned: int = 0         # signing on: refused by the verifier (its .refused gives the causes)
     rx_unknown: int = 0          # frames of a message id the dialect does not know (not dispatched)
     rx_truncated: int = 0        # datagrams that ended inside a frame (its bytes dropped, not joined to the next)
     rx_filtered: int = 0         # dropped by a receive filter
@@ -505,7 +507,7 @@ class Link:
     def __init__(self, url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER,
                  heartbeat_hz: float = 1.0, mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
                  on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None,
-                 clock=WALL, transport=None, connect_within: float = 0.0):
+                 clock=WALL, transport=None, connect_within: float = 0.0, signing_key: bytes | None = None):
         self.priority = check_priority(priority)
         self.realtime: RealtimeResult | None = None   # what the reader thread got (priority given)
         if not 1 <= int(sysid) <= 255 or not 0 <= int(compid) <= 255:
@@ -531,8 +533,12 @@ class Link:
         else:
             self._t = _Serial(self.url)
         self._mav = M.MAVLink(None, self.sysid, self.compid)
-        self._parser = M.MAVLink(None)
+        self._parser = M.MAVLink(None)           # never signing itself: self.verifier checks (gcs.signing)
         self._parser.robust_parsing = True
+        self.verifier: Verifier | None = None     # signing on: what we receive must be signed with the key
+        if signing_key is not None:
+            sign_outgoing(self._mav, signing_key)
+            self.verifier = Verifier(signing_key)
         self.heartbeats_refused = 0               # HEARTBEATs of another autopilot under a known system id
         self._heartbeat_refusal_t = -math.inf
         self._send_lock = threading.Lock()
@@ -576,6 +582,8 @@ class Link:
         """Pack msg with our ids and the next sequence number and send it; False if it could not go out
         (udpin before a peer was heard, or a transport error; counted in tx_failed)."""
         with self._send_lock:
+            if self.verifier is not None:
+                keep_timestamp_current(self._mav)
             buf = msg.pack(self._mav)
             self._mav.seq = (self._mav.seq + 1) % 256
             ok = self._t.write(buf, int(getattr(msg, "target_system", 0) or 0))
@@ -841,6 +849,9 @@ class Link:
             if kind == "BAD_DATA":
                 self.counters.rx_bad += 1
                 continue
+            if self.verifier is not None and self.verifier.check(msg.get_msgbuf()):
+                self.counters.rx_unsigned += 1        # unsigned, badly signed or replayed (verifier.refused)
+                continue
             if kind.startswith("UNKNOWN_"):
                 # an id the dialect has no decoder for: its CRC cannot be checked (no CRC extra), so it is as
                 # likely junk that looked like a frame as a newer message; nothing here could read it
@@ -945,13 +956,14 @@ class Link:
 def connect(url: str, *, sysid: int = 245, compid: int = M.MAV_COMP_ID_ONBOARD_COMPUTER, heartbeat_hz: float = 1.0,
             mav_type: int = M.MAV_TYPE_ONBOARD_CONTROLLER, timeout: float = 3.0,
             on_event: Callable[[LinkEvent], None] | None = None, priority: int | None = None, clock=WALL,
-            transport=None, connect_within: float = 0.0) -> Link:
+            transport=None, connect_within: float = 0.0, signing_key: bytes | None = None) -> Link:
     """Open a MAVLink 2 link (see URL_FORMS); `timeout` is the HEARTBEAT silence that makes a vehicle lost;
     `priority`: SCHED_FIFO for the reader thread (gcs.realtime), the outcome in link.realtime; `clock` and
-    `transport`: see the module docstring; `connect_within` s: how long a refused TCP connection is retried."""
+    `transport`: see the module docstring; `connect_within` s: how long a refused TCP connection is retried;
+    `signing_key` (32 bytes, gcs.signing): sign what we send, refuse what arrives unsigned or badly signed."""
     return Link(url, sysid=sysid, compid=compid, heartbeat_hz=heartbeat_hz, mav_type=mav_type, timeout=timeout,
                 on_event=on_event, priority=priority, clock=clock, transport=transport,
-                connect_within=connect_within)
+                connect_within=connect_within, signing_key=signing_key)
 
 
 def command_name(cmd: int) -> str:

@@ -88,6 +88,26 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quiet", action="store_true", help="print only errors and the result")
 
 
+def signing_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--signing-key", default=None, metavar="FILE",
+                    help="sign our MAVLink with the key in FILE and refuse the vehicle's unsigned or badly signed "
+                         "messages (32 bytes, 64 hex digits, or a passphrase as MAVProxy's `signing key`; the key is "
+                         "never printed; docs/security.md)")
+
+
+def signing_key(args):
+    """The key of --signing-key FILE (None without one); ConfigError if it cannot be read."""
+    from gcs.signing import SigningError, load_key
+    from offboard.service import ConfigError
+
+    if getattr(args, "signing_key", None) is None:
+        return None
+    try:
+        return load_key(args.signing_key)
+    except SigningError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def _priority(text: str) -> int | None:
     if text.strip().lower() in ("off", "none", "no"):
         return None
@@ -238,6 +258,7 @@ def offboard_main(argv) -> int:
     ap.add_argument("--stay", action="store_true",
                     help="after --mission, do not land: hover and serve zenoh commands until stopped, then land "
                          "(what `quadstation up` does; each vehicle of `up --vehicles N` runs this way)")
+    signing_option(ap)
     _common(ap)
     args = ap.parse_args(argv)
     from offboard.service import ConfigError, OffboardService, ServiceConfig, ServiceError
@@ -258,7 +279,7 @@ def offboard_main(argv) -> int:
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
                             ready_timeout=args.ready_timeout,
                             realtime_priority=args.realtime_priority, switch=args.switch,
-                            ground_compensator=args.ground_compensator)
+                            ground_compensator=args.ground_compensator, signing_key=signing_key(args))
         svc = OffboardService(cfg, on_event=_printer(args.quiet))
     except ConfigError as exc:
         print(f"quadstation offboard: {exc}", file=sys.stderr)

@@ -40,6 +40,8 @@ from offboard.service_cli import (
     _printer,
     _say,
     result_line,
+    signing_key,
+    signing_option,
     sim_priority,
 )
 
@@ -78,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--api-port", type=int, default=14540, metavar="PORT",
                     help="UDP port the simulated vehicle sends to and the service listens on (default 14540; "
                          "vehicle i uses PORT + i - 1)")
+    signing_option(ap)
     _common(ap)
     ap.set_defaults(zenoh_listen=None)
     return ap
@@ -100,6 +103,7 @@ def main(argv) -> int:
     say = _say(args.quiet)
     try:
         _preflight(args)
+        args.key = signing_key(args)
     except ConfigError as exc:
         print(f"quadstation up: {exc}", file=sys.stderr)
         return EXIT_CONFIG
@@ -123,7 +127,9 @@ def main(argv) -> int:
     with tempfile.TemporaryDirectory(prefix="quadstation-up-") as tmp:
         sim = SimProcess(["--count", str(args.vehicles), "--api-port", str(args.api_port), "--api-local-port", "0",
                           "--gcs-local-port", "0", "--vehicle", args.vehicle, "--quiet",
-                          *sim_priority(args.realtime_priority)], Path(tmp), limit_s=10 * 86400.0, tag="up")
+                          *sim_priority(args.realtime_priority),
+                          *(["--signing-key", str(args.signing_key)] if args.signing_key else [])],
+                         Path(tmp), limit_s=10 * 86400.0, tag="up")
         try:
             where = args.zenoh_connect or endpoint
             if fleet:
@@ -196,7 +202,7 @@ def _start_service(args, name, endpoint, sim):
                         inner_loop=args.inner_loop, acceleration=args.acceleration, name=name,
                         zenoh_connect=args.zenoh_connect, zenoh_listen=endpoint,
                         realtime_priority=args.realtime_priority, switch=args.switch,
-                        ground_compensator=args.ground_compensator)
+                        ground_compensator=args.ground_compensator, signing_key=args.key)
     svc = OffboardService(cfg, on_event=_printer(args.quiet))
     try:
         svc.start()
@@ -224,6 +230,8 @@ class _FleetMember:
                 args.attitude_law, "--inner-loop", args.inner_loop, "--acceleration", args.acceleration,
                 "--realtime-priority", "off" if args.realtime_priority is None else str(args.realtime_priority),
                 "--switch", args.switch, "--ground-compensator", args.ground_compensator]
+        if args.signing_key:
+            argv += ["--signing-key", str(args.signing_key)]
         if args.mission and args.mission != "none":
             argv += ["--mission", args.mission, "--stay", "--wait-go"]
         if args.quiet:

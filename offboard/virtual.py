@@ -109,14 +109,16 @@ class VirtualWorld:
     """One simulated vehicle and the service that flies it, on one VirtualClock (see the module docstring)."""
 
     def __init__(self, *, vehicle: str | Vehicle = "rolling-spider", timing: Timing | None = None,
-                 params: dict | None = None, seed: int = 0, rate: float = 200.0, lockstep: bool = False):
+                 params: dict | None = None, seed: int = 0, rate: float = 200.0, lockstep: bool = False,
+                 signing_key: bytes | None = None):
         self.timing = timing or Timing()
         self.lockstep = bool(lockstep)
         self.clock = VirtualClock()
         self.rng = np.random.default_rng(self.timing.seed)
         desc = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
         config = SimConfig(vehicle=desc, rate=float(rate), lockstep=self.lockstep, seed=int(seed),
-                           params={"SIM_SEED": int(seed), **dict(params or {})}, gcs_port=None, api_port=None)
+                           params={"SIM_SEED": int(seed), **dict(params or {})}, gcs_port=None, api_port=None,
+                           signing_key=signing_key)   # the vehicle's; the service's is ServiceConfig.signing_key
         self.sim = VirtualVehicle(self.clock, config, {"api": self._from_vehicle},
                                   lateness=lambda k: self._late(self.timing.vehicle_late, "vehicle_late")
                                   + self._slip("vehicle", k))
@@ -223,7 +225,7 @@ class VirtualWorld:
             raise RuntimeError("a virtual world flies one service")
         cfg = self._config
         link = Link("virtual", clock=self.clock, transport=MemoryTransport(self._to_vehicle, "virtual"),
-                    timeout=cfg.link_timeout, on_event=on_event)
+                    timeout=cfg.link_timeout, on_event=on_event, signing_key=cfg.signing_key)
         self.service_link = link
         self.clock.call_every(HEALTH_PERIOD, link.housekeeping, first=0.0)
         for fn in self._rx_filters:
@@ -279,15 +281,18 @@ class VirtualFlight:
 
 def fly_virtual(controller: str, mission="circle", *, duration: float | None = None, timing: Timing | None = None,
                 params: dict | None = None, seed: int = 0, lockstep: bool = False, vehicle="rolling-spider",
-                rate: float = 200.0, land: bool = True, say=lambda m: None, **config) -> VirtualFlight:
+                rate: float = 200.0, land: bool = True, say=lambda m: None, ready_timeout: float = 120.0,
+                world_signing_key: bytes | None = None, **config) -> VirtualFlight:
     """One mission from the ground and back (offboard.service.flight.fly_mission) in a new virtual world.
-    config: more ServiceConfig fields (level, switch, controller_options, measurement_sync, ...)."""
-    world = VirtualWorld(vehicle=vehicle, timing=timing, params=params, seed=seed, rate=rate, lockstep=lockstep)
+    config: more ServiceConfig fields (level, switch, controller_options, measurement_sync, signing_key, ...);
+    world_signing_key: the vehicle's MAVLink signing key (gcs.signing)."""
+    world = VirtualWorld(vehicle=vehicle, timing=timing, params=params, seed=seed, rate=rate, lockstep=lockstep,
+                         signing_key=world_signing_key)
     cfg = ServiceConfig(controller=controller, vehicle=vehicle, rate=rate, telemetry=config.pop("telemetry", False),
                         keep_log=config.pop("keep_log", True), **config)
     try:
         svc = world.service(cfg)
-        result = fly_mission(svc, mission, duration=duration, say=say, land=land)
+        result = fly_mission(svc, mission, duration=duration, say=say, land=land, ready_timeout=ready_timeout)
     finally:
         world.close()
     return VirtualFlight(result, svc, world, dict(world.counts))

@@ -94,6 +94,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "an rtprio limit; if refused the vehicle runs at normal priority and says so)")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds of wall time")
     ap.add_argument("--stats", metavar="PATH", default=None, help="write loop and link counters as JSON at exit")
+    ap.add_argument("--signing-key", metavar="FILE", default=None,
+                    help="MAVLink 2 signing on every link with the key in FILE (32 bytes, 64 hex digits, or a "
+                         "passphrase as MAVProxy's `signing key`): sign what the vehicle sends, refuse what is "
+                         "unsigned, badly signed or replayed (counted; a STATUSTEXT at most once a second)")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return ap
 
@@ -108,12 +112,20 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         ap.error("--duration must be a positive number of seconds")
+    signing_key = None
+    if args.signing_key is not None:
+        from gcs.signing import SigningError, load_key
+        try:
+            signing_key = load_key(args.signing_key)
+        except SigningError as exc:
+            print(f"{PROG}: {exc}", file=sys.stderr)
+            return 2
     config = SimConfig(vehicle=args.vehicle, count=args.count, sysid=args.sysid, compid=args.compid,
                        gcs_port=args.gcs_port, api_port=args.api_port, gcs_local_port=args.gcs_local_port or 0,
                        api_local_port=args.api_local_port or 0, tcp_port=args.tcp, bind=args.bind,
                        lockstep=args.lockstep, home=args.home, rate=args.rate, physics_rate=args.physics_rate,
                        seed=args.seed, speed=args.speed, params=dict(args.param),
-                       realtime_priority=args.realtime_priority)
+                       realtime_priority=args.realtime_priority, signing_key=signing_key)
     try:
         config.validate()
         server = SimServer(config)

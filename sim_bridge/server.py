@@ -84,6 +84,7 @@ class SimConfig:
     speed: float = 1.0                    # simulated seconds per wall second in real time (PX4_SIM_SPEED_FACTOR)
     params: dict = field(default_factory=dict)   # initial parameter values by MAVLink name
     realtime_priority: int | None = None  # SCHED_FIFO priority of each vehicle's thread (gcs.realtime)
+    signing_key: bytes | None = field(default=None, repr=False)   # MAVLink 2 signing on every link (gcs.signing)
 
     def validate(self) -> None:
         problems = []
@@ -153,7 +154,8 @@ class VehicleRuntime:
             if endpoints is None:
                 self._open_links()
             else:
-                self.links = [Link(name, ep, self.sysid, self.compid) for name, ep in endpoints]
+                self.links = [Link(name, ep, self.sysid, self.compid, signing_key=config.signing_key)
+                              for name, ep in endpoints]
                 for link in self.links:
                     link.telemetry = StreamScheduler(self.vehicle.dt)
         except OSError:
@@ -185,13 +187,16 @@ class VehicleRuntime:
         if c.gcs_port is not None:
             local = c.gcs_local_port + i if c.gcs_local_port else 0
             self.links.append(Link("gcs", UdpEndpoint(c.gcs_port, local_port=local, bind=c.bind,
-                                                      remote_host=c.remote_host), self.sysid, self.compid))
+                                                      remote_host=c.remote_host), self.sysid, self.compid,
+                                   signing_key=c.signing_key))
         if c.api_port is not None:
             local = c.api_local_port + i if c.api_local_port else 0
             self.links.append(Link("api", UdpEndpoint(c.api_port + i, local_port=local, bind=c.bind,
-                                                      remote_host=c.remote_host), self.sysid, self.compid))
+                                                      remote_host=c.remote_host), self.sysid, self.compid,
+                                   signing_key=c.signing_key))
         if c.tcp_port is not None:
-            self.links.append(Link("tcp", TcpServerEndpoint(c.tcp_port + i, bind=c.bind), self.sysid, self.compid))
+            self.links.append(Link("tcp", TcpServerEndpoint(c.tcp_port + i, bind=c.bind), self.sysid, self.compid,
+                                   signing_key=c.signing_key))
         for link in self.links:
             link.telemetry = StreamScheduler(self.vehicle.dt)
 
@@ -385,13 +390,27 @@ class VehicleRuntime:
                 self.broadcast(m)
 
     def service(self, now: float) -> None:
-        """Poll the parameter and mission servers (their timeouts and streams run on wall time)."""
+        """Poll the parameter and mission servers (their timeouts and streams run on wall time); say, at most once
+        a second, that signing refused messages."""
         try:
             self.params.poll(now)
             self.mission.poll(now)
         except Exception as exc:
             self.errors += 1
             self.vehicle.say(3, f"service error: {exc}"[:100])
+        if self.config.signing_key is not None:
+            self._report_signing(now)
+
+    def _report_signing(self, now: float) -> None:
+        refused = sum(link.counters.signing_refused for link in self.links)
+        seen, t_last = getattr(self, "_signing_reported", (0, -1e9))
+        if refused > seen and now - t_last >= 1.0:
+            c = [link.counters for link in self.links]
+            causes = {"unsigned": sum(x.unsigned for x in c), "bad signature": sum(x.bad_signature for x in c),
+                      "replay": sum(x.replay for x in c), "stale": sum(x.stale_stream for x in c)}
+            text = ", ".join(f"{k} {v}" for k, v in causes.items() if v)
+            self.vehicle.say(4, f"Signing: refused {refused} msgs ({text})"[:50])
+            self._signing_reported = (refused, now)
 
     def _receive(self, ready) -> None:
         now = self.clock()
@@ -587,5 +606,6 @@ class SimServer:
             lines.append(f"vehicle {rt.sysid} ({v.description.name}) home {lat:.6f},{lon:.6f},{alt:.1f}: {links}")
         mode = "lockstep (time advances one period per setpoint)" if self.config.lockstep else (
             "real time" if self.config.speed == 1.0 else f"{self.config.speed:g}x real time")
-        lines.append(f"{self.config.rate:g} Hz control, {self.config.physics_rate:g} Hz physics, {mode}")
+        signing = ", MAVLink signing on (unsigned messages refused)" if self.config.signing_key is not None else ""
+        lines.append(f"{self.config.rate:g} Hz control, {self.config.physics_rate:g} Hz physics, {mode}{signing}")
         return "\n".join(lines)

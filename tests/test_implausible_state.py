@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as M
 
 from offboard.service.state import BOUNDS, REFUSALS, StateAssembler
@@ -98,3 +100,40 @@ def test_a_vehicle_that_lies_in_2_percent_of_its_state_fields_flies_the_circle()
     warnings = [m for _t, lvl, m in svc.events if lvl == "warning" and m.startswith("refused ")]
     assert any("non-finite" in m for m in warnings) and any("out of bounds" in m for m in warnings), warnings
     assert len(warnings) <= r.mission_s + 30                  # at most one a second
+
+
+FIELD_VALUES = st.floats(allow_nan=True, allow_infinity=True, width=32) | st.sampled_from(
+    [0.0, 1e30, -1e30, 3.2, -3.2, 6.3, 35.1, 99.0, 1e5 + 1.0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from(["ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY", "HIGHRES_IMU"]),
+                          st.integers(0, 2**32 - 1), st.lists(FIELD_VALUES, min_size=13, max_size=13),
+                          st.sampled_from([1, 1, 1, 2])), min_size=1, max_size=30))
+def test_whatever_the_vehicle_sends_the_state_is_finite_or_absent(msgs):
+    """Property: any sequence of state messages, fields anything a float32 can hold, timestamps anything, some
+    from another system: state() is None or finite, within BOUNDS, and every message is taken, refused by one
+    cause, or another system's."""
+    sa = StateAssembler(system=1, read_imu=True)
+    taken = 0
+    for k, (kind, stamp, f, sid) in enumerate(msgs):
+        if kind == "ATTITUDE":
+            m = M.MAVLink_attitude_message(stamp, *f[:6])
+        elif kind == "LOCAL_POSITION_NED":
+            m = M.MAVLink_local_position_ned_message(stamp, *f[:6])
+        elif kind == "HIGHRES_IMU":
+            m = M.MAVLink_highres_imu_message(stamp, *f[:3], *f[3:13], 0)
+        else:
+            q = f[6:10]
+            m = M.MAVLink_odometry_message(stamp, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *f[:3], q, *f[3:6],
+                                           *f[10:13], [math.nan] * 21, [math.nan] * 21)
+        # through the wire format, as the link hands them over (float32 rounding included)
+        m = M.MAVLink(None).decode(bytearray(m.pack(M.MAVLink(None, srcSystem=sid, srcComponent=1))))
+        taken += bool(sa.update(m, 1.0 + 0.005 * k))
+        st_ = sa.state(1.0 + 0.005 * k)
+        if st_ is not None:
+            assert np.all(np.isfinite(st_.X)) and np.all(np.isfinite(st_.Xdot)), (st_.X, st_.Xdot)
+            assert np.all(np.abs(st_.X[3:6]) <= BOUNDS["position"][0]) and np.all(np.abs(st_.X[0:2]) <= math.pi + 1e-6)
+            assert st_.acc is None or np.all(np.isfinite(st_.acc))
+    assert taken <= len(msgs)
+    assert sa.other_system == sum(1 for m in msgs if m[3] != 1)

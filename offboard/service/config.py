@@ -89,6 +89,7 @@ class ServiceConfig:
     measurement_sync: bool = True          # built-in sim, real time: one law step per new measurement, and the
                                            # compensators told the input the vehicle applied (docs/offboard-loop.md)
     realtime_priority: int | None = None   # SCHED_FIFO priority of the loop thread (gcs.realtime); None: off
+    signing_key: bytes | None = field(default=None, repr=False)   # MAVLink 2 signing on the link (gcs.signing)
 
     def validate(self) -> None:
         try:

@@ -210,7 +210,8 @@ class OffboardService(Actions):
             return self._link_factory(self._link_event)
         try:
             return connect(cfg.connect, timeout=cfg.link_timeout, on_event=self._link_event,
-                           priority=cfg.realtime_priority, clock=self.clock, connect_within=cfg.vehicle_timeout)
+                           priority=cfg.realtime_priority, clock=self.clock, connect_within=cfg.vehicle_timeout,
+                           signing_key=cfg.signing_key)
         except (LinkError, ValueError, OSError) as exc:
             raise ConfigError(f"--connect {cfg.connect}: {exc}") from None
 

@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
+
 STX_V1 = 0xFE
 STX_V2 = 0xFD
 HEADER_V1 = 6
@@ -59,13 +61,21 @@ class DropCounters:
     unknown_id: int = 0
     wrong_target: int = 0
     malformed: int = 0
+    unsigned: int = 0             # signing on (gcs.signing): a frame without a signature
+    bad_signature: int = 0        # ... with a signature of another key, or forged
+    replay: int = 0               # ... whose timestamp is not newer than its stream's last one
+    stale_stream: int = 0         # ... of a new stream more than a minute behind our clock
     sent: int = 0
     send_errors: int = 0
 
     @property
     def dropped(self) -> int:
         return (self.bad_prefix + self.truncated + self.oversized + self.bad_crc + self.unknown_id
-                + self.wrong_target + self.malformed)
+                + self.wrong_target + self.malformed + self.signing_refused)
+
+    @property
+    def signing_refused(self) -> int:
+        return self.unsigned + self.bad_signature + self.replay + self.stale_stream
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -88,12 +98,21 @@ _MAX_PAYLOAD = {mid: _max_payload(mid) for mid in mavlink2.mavlink_map}
 class FrameCodec:
     """MAVLink 2 encoding (our sysid/compid, our sequence numbers) and counted, fault-tolerant decoding."""
 
-    def __init__(self, sysid: int, compid: int, counters: DropCounters | None = None):
+    def __init__(self, sysid: int, compid: int, counters: DropCounters | None = None, *,
+                 signing_key: bytes | None = None, verifier: Verifier | None = None):
         self.mav = mavlink2.MAVLink(None, srcSystem=int(sysid), srcComponent=int(compid))
         self.counters = counters if counters is not None else DropCounters()
         self._tail = bytearray()          # stream mode: an incomplete frame waiting for more bytes
+        self.verifier = verifier          # signing on: what we receive must be signed with the key
+        self._decoder = mavlink2.MAVLink(None)    # never signing itself: the verifier checks (gcs.signing)
+        if signing_key is not None:
+            sign_outgoing(self.mav, signing_key)
+            if self.verifier is None:
+                self.verifier = Verifier(signing_key)
 
     def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
+        if self.verifier is not None:
+            keep_timestamp_current(self.mav)
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
@@ -161,7 +180,7 @@ class FrameCodec:
     def _decode_frame(self, frame: bytearray, stx: int, plen: int):
         c = self.counters
         try:
-            msg = self.mav.decode(frame)
+            msg = self._decoder.decode(frame)
         except mavlink2.MAVError as exc:
             text = str(exc.message)
             if "CRC" in text:
@@ -178,6 +197,11 @@ class FrameCodec:
         if plen > _MAX_PAYLOAD.get(msg.id, 255):
             c.oversized += 1
             return None
+        if self.verifier is not None:
+            cause = self.verifier.check(frame)
+            if cause:
+                setattr(c, cause.replace(" ", "_"), getattr(c, cause.replace(" ", "_")) + 1)
+                return None
         c.frames += 1
         return msg
 
@@ -364,13 +388,13 @@ class MemoryEndpoint:
 class Link:
     """One MAVLink channel of a vehicle: its own sequence numbers, parser(s), counters and message rates."""
 
-    def __init__(self, name: str, endpoint, sysid: int, compid: int):
+    def __init__(self, name: str, endpoint, sysid: int, compid: int, *, signing_key: bytes | None = None):
         self.name = name
         self.endpoint = endpoint
         self.sysid = int(sysid)
         self.compid = int(compid)
         self.counters = DropCounters()
-        self.codec = FrameCodec(sysid, compid, self.counters)
+        self.codec = FrameCodec(sysid, compid, self.counters, signing_key=signing_key)
         self._stream_codecs: dict = {}
         self.heard: dict[int, float] = {}      # system id -> time last heard on this link
         self.telemetry = None                  # the link's stream scheduler (set by the server)
@@ -430,7 +454,8 @@ class Link:
         else:
             codec = self._stream_codecs.get(stream_key)
             if codec is None:
-                codec = self._stream_codecs[stream_key] = FrameCodec(self.sysid, self.compid, self.counters)
+                codec = self._stream_codecs[stream_key] = FrameCodec(self.sysid, self.compid, self.counters,
+                                                                     verifier=self.codec.verifier)
             if not data:
                 codec.close_stream()
                 self._stream_codecs.pop(stream_key, None)
