@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import zenoh
 
@@ -206,9 +207,25 @@ def router_main(argv: Sequence[str] | None = None) -> int:
         "use tcp/0.0.0.0:7447 to accept other machines",
     )
     ap.add_argument("--multicast", action="store_true", help="enable zenoh multicast scouting (LAN discovery)")
+    ap.add_argument("--credentials", default=None, metavar="FILE",
+                    help="admit only the sessions with a user:password of FILE (zenoh's usrpwd dictionary; clients "
+                         "set QUADSTATION_ZENOH_USER and QUADSTATION_ZENOH_PASSWORD_FILE; docs/security.md)")
+    ap.add_argument("--read-only", action="append", default=[], metavar="USER",
+                    help="with --credentials: USER may subscribe but not command (quad/*/cmd/**) nor put telemetry "
+                         "(repeatable); every other user is an operator")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (tests)")
     args = ap.parse_args(argv)
     listen = args.listen or [DEFAULT_ENDPOINT]
+    access = None
+    if args.read_only and not args.credentials:
+        ap.error("--read-only needs --credentials")
+    if args.credentials:
+        from gcs.telemetry.access import AccessError, RouterAccess
+        try:
+            access = RouterAccess(Path(args.credentials), tuple(args.read_only))
+        except AccessError as exc:
+            print(f"quadstation router: {exc}", file=sys.stderr)
+            return 2
     stop = threading.Event()
     stop_on_signals(stop)
     if args.duration is not None:
@@ -220,7 +237,7 @@ def router_main(argv: Sequence[str] | None = None) -> int:
 
     def run() -> None:
         try:
-            run_router(listen, stop, multicast=args.multicast, ready=ready)
+            run_router(listen, stop, multicast=args.multicast, ready=ready, access=access)
         except BaseException as e:  # noqa: BLE001
             err.append(e)
             ready.set()
@@ -231,7 +248,9 @@ def router_main(argv: Sequence[str] | None = None) -> int:
     if err:
         print(f"quadstation router: {err[0]}", file=sys.stderr)
         return 2
-    print(f"zenoh router listening on {', '.join(listen)} (Ctrl-C to stop)", flush=True)
+    who = "" if access is None else (f", admitting the users of {args.credentials}"
+                                     + (f" ({', '.join(args.read_only)} read-only)" if args.read_only else ""))
+    print(f"zenoh router listening on {', '.join(listen)}{who} (Ctrl-C to stop)", flush=True)
     while th.is_alive():
         th.join(0.2)
     print("zenoh router stopped", flush=True)

@@ -18,6 +18,8 @@ from collections.abc import Sequence
 
 import zenoh
 
+from gcs.telemetry.access import Credentials, RouterAccess, credentials_from_env
+
 __all__ = ["DEFAULT_ENDPOINT", "make_config", "open_session", "router_config", "run_router"]
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -39,8 +41,11 @@ def make_config(
     listen: str | Sequence[str] | None = None,
     *,
     multicast: bool = False,
+    credentials: Credentials | None = None,
 ) -> zenoh.Config:
-    """A zenoh.Config for ``mode`` with explicit connect/listen endpoints (see the module docstring)."""
+    """A zenoh.Config for ``mode`` with explicit connect/listen endpoints (see the module docstring); with
+    ``credentials`` (default: gcs.telemetry.access.credentials_from_env()) the session authenticates with them to
+    a router that asks (`quadstation router --credentials`)."""
     if mode not in _MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(_MODES)}, got {mode!r}")
     connect_l = _endpoints(connect)
@@ -63,6 +68,9 @@ def make_config(
     if mode != "client":
         cfg.insert_json5("listen/endpoints", json.dumps(listen_l))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(bool(multicast)))
+    creds = credentials if credentials is not None else credentials_from_env()
+    if creds is not None and mode != "router":
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps(creds.config()))
     return cfg
 
 
@@ -73,15 +81,17 @@ def open_session(
     *,
     multicast: bool = False,
     join_timeout: float = JOIN_TIMEOUT,
+    credentials: Credentials | None = None,
 ) -> zenoh.Session:
     """Open a zenoh session. A session that only joins (a client, see make_config) needs an endpoint that
     answers: it tries again every half second for join_timeout s (the service or router may be starting), then
     fails with the endpoints it tried; a listening peer opens at once."""
-    cfg_mode = json.loads(make_config(mode, connect, listen, multicast=multicast).get_json("mode"))
+    cfg_mode = json.loads(make_config(mode, connect, listen, multicast=multicast,
+                                      credentials=credentials).get_json("mode"))
     end = time.monotonic() + max(0.0, join_timeout)
     while True:
         try:
-            return zenoh.open(make_config(mode, connect, listen, multicast=multicast))
+            return zenoh.open(make_config(mode, connect, listen, multicast=multicast, credentials=credentials))
         except zenoh.ZError as e:
             if cfg_mode != "client" or time.monotonic() >= end:
                 raise ConnectionError(
@@ -91,9 +101,14 @@ def open_session(
             time.sleep(0.5)
 
 
-def router_config(listen: str | Sequence[str] = (DEFAULT_ENDPOINT,), *, multicast: bool = False) -> zenoh.Config:
-    """Config of a zenoh router listening on ``listen`` (loopback by default; tcp/0.0.0.0:7447 for a LAN)."""
-    return make_config("router", None, list(_endpoints(listen)) or [DEFAULT_ENDPOINT], multicast=multicast)
+def router_config(listen: str | Sequence[str] = (DEFAULT_ENDPOINT,), *, multicast: bool = False,
+                  access: RouterAccess | None = None) -> zenoh.Config:
+    """Config of a zenoh router listening on ``listen`` (loopback by default; tcp/0.0.0.0:7447 for a LAN);
+    ``access``: who may join and what a read-only identity may not do (gcs.telemetry.access)."""
+    cfg = make_config("router", None, list(_endpoints(listen)) or [DEFAULT_ENDPOINT], multicast=multicast)
+    if access is not None:
+        access.apply(cfg)
+    return cfg
 
 
 def run_router(
@@ -102,11 +117,12 @@ def run_router(
     *,
     multicast: bool = False,
     ready: threading.Event | None = None,
+    access: RouterAccess | None = None,
 ) -> None:
     """Run a zenoh router (a session in router mode) until ``stop_event`` is set; sets ``ready`` once open."""
     stop_event = stop_event or threading.Event()
     try:
-        session = zenoh.open(router_config(listen, multicast=multicast))
+        session = zenoh.open(router_config(listen, multicast=multicast, access=access))
     except zenoh.ZError as e:
         raise ConnectionError(f"zenoh router could not listen on {_endpoints(listen)}: {e}") from e
     try:
