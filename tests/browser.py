@@ -129,8 +129,8 @@ def _dismiss_webgl_notice(page: Page) -> None:
         notice.wait_for(state="detached", timeout=5_000)
     except PlaywrightTimeoutError:
         # a busy page (software WebGL on a loaded 2-core machine) may not settle the click in time: it is only a
-        # notice, so take it out of the DOM instead
-        notice.evaluate("el => el.remove()")
+        # notice, so take it out of the DOM instead (without waiting: it may have closed meanwhile)
+        page.evaluate("sel => document.querySelectorAll(sel).forEach(el => el.remove())", WEBGL_SOFTWARE_NOTICE)
 
 
 def button(page: Page, label: str) -> Locator:
@@ -220,6 +220,15 @@ def set_number(page: Page, label: str, value: float, timeout_s: float = 10) -> N
     """Type `value` into the viser number input labelled `label` and commit it (Enter, then blur)."""
     loc = _by_id(page, input_id(page, label, timeout_s), "input")
     _type_number(loc, value, f"number input {label!r}", timeout_s)
+
+
+def set_text(page: Page, label: str, text: str, timeout_s: float = 10) -> None:
+    """Type `text` into the viser text input labelled `label` and commit it (Enter). Its `<label for>` names no
+    element (viser's TextInput gets Mantine's own id), so the input is the one in the label's row."""
+    row_input = page.locator(f'xpath=//label[@for="{input_id(page, label, timeout_s)}"]/ancestor::div[2]//input')
+    row_input.fill(text, timeout=timeout_s * 1000)
+    row_input.press("Enter", timeout=timeout_s * 1000)
+    time.sleep(_SETTLE_S)
 
 
 def set_slider(page: Page, label: str, value: float, timeout_s: float = 10) -> None:

@@ -12,6 +12,7 @@ display copies (<= 30 Hz per topic), over 20 s windows.
 from __future__ import annotations
 
 import argparse
+import hmac
 import ipaddress
 import logging
 import math
@@ -19,6 +20,7 @@ import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import numpy as np
 import viser
@@ -94,14 +96,21 @@ def _series(labels: tuple[str, ...]) -> tuple:
 
 class GroundStation:
     def __init__(self, *, host: str = "127.0.0.1", port: int = 8080, zenoh_connect: str | None = DEFAULT_ENDPOINT,
-                 read_only: bool = False, allow_remote: bool = False):
+                 read_only: bool = False, allow_remote: bool = False, operator_password: str | None = None):
         if not _is_loopback(host) and not allow_remote:
             raise ValueError(f"binding the web view to {host} exposes vehicle commands beyond this machine; pass "
                              "--allow-remote to do it on purpose")
+        if not _is_loopback(host) and not read_only and not operator_password:
+            raise ValueError(f"the web view on {host} with commands enabled needs an operator credential: pass "
+                             "--operator-password-file FILE (or --read-only); docs/web.md, 'Who may command'")
         if not _is_loopback(host):
-            print(f"WARNING: the web view listens on {host}:{port}; anyone who reaches it can command the "
-                  "vehicles" + (" (read-only mode)" if read_only else ""), file=sys.stderr, flush=True)
+            print(f"WARNING: the web view listens on {host}:{port}; anyone who reaches it sees the vehicles"
+                  + (" (read-only mode)" if read_only else "; only a page given the operator password commands"),
+                  file=sys.stderr, flush=True)
         self.read_only = read_only
+        self.operator_password = operator_password or None
+        self.operators: set[int] = set()            # the client ids that gave the operator password
+        self.unlock_failures = 0
         self.session = open_session("peer", connect=zenoh_connect)
         self.fleet = Fleet(display_hz=SCENE_HZ)
         self.sub = TelemetrySubscriber(self.session, "quad/*/display/*", self.fleet.on_sample)
@@ -114,6 +123,9 @@ class GroundStation:
         self._stop = threading.Event()
         self._build_scene()
         self._build_gui()
+        if self.operator_password and not self.read_only:
+            self.server.on_client_connect(self._offer_unlock)
+            self.server.on_client_disconnect(lambda client: self.operators.discard(client.client_id))
         self._thread = threading.Thread(target=self._run, name="web-update", daemon=True)
         self._thread.start()
 
@@ -314,6 +326,33 @@ class GroundStation:
         self.b_perturb.on_click(self._on_perturb)
         self.b_clear.on_click(lambda ev: self._send(ev, "perturbation", {"action": "clear"}))
 
+    def _offer_unlock(self, client) -> None:
+        """A page starts read-only; the operator password, checked here on the server, unlocks its commands.
+        A wrong one costs a second (the next try is refused until then)."""
+        with client.gui.add_folder("Operator", order=-1):
+            field = client.gui.add_text("Operator password", initial_value="")
+            unlock = client.gui.add_button("Unlock commands")
+            note = client.gui.add_markdown("Commands are locked on this page until the operator password is given.")
+        next_try = [0.0]
+
+        @unlock.on_click
+        def _(_ev) -> None:
+            now = time.monotonic()
+            given, field.value = str(field.value), ""
+            if now < next_try[0]:
+                client.add_notification("wait", "one try a second", color="yellow", auto_close_seconds=3.0)
+                return
+            if hmac.compare_digest(given.encode(), self.operator_password.encode()):
+                self.operators.add(client.client_id)
+                note.content = "Commands unlocked on this page."
+                client.add_notification("unlocked", "this page may command the vehicles", color="green",
+                                        auto_close_seconds=4.0)
+            else:
+                self.unlock_failures += 1
+                next_try[0] = now + 1.0
+                client.add_notification("wrong password", "commands stay locked", color="red",
+                                        auto_close_seconds=6.0)
+
     def _current(self) -> VehicleView | None:
         name = self.vehicle.value
         return self.fleet.vehicles.get(name)
@@ -324,6 +363,8 @@ class GroundStation:
         client = getattr(event, "client", None)
         if self.read_only:
             ok, msg = False, "read-only mode: commands are disabled"
+        elif self.operator_password and (client is None or client.client_id not in self.operators):
+            ok, msg = False, "commands are locked on this page: give the operator password first"
         elif v is None:
             ok, msg = False, "no vehicle selected"
         else:
@@ -488,9 +529,10 @@ class GroundStation:
 
 
 def start_web(*, port: int = 8080, host: str = "127.0.0.1", zenoh_connect: str | None = DEFAULT_ENDPOINT,
-              read_only: bool = False, allow_remote: bool = False) -> GroundStation:
+              read_only: bool = False, allow_remote: bool = False,
+              operator_password: str | None = None) -> GroundStation:
     return GroundStation(host=host, port=port, zenoh_connect=zenoh_connect, read_only=read_only,
-                         allow_remote=allow_remote)
+                         allow_remote=allow_remote, operator_password=operator_password)
 
 
 def main(argv=None) -> int:
@@ -502,11 +544,24 @@ def main(argv=None) -> int:
     ap.add_argument("--read-only", action="store_true", help="monitoring only: every command is disabled")
     ap.add_argument("--zenoh-connect", default=DEFAULT_ENDPOINT, metavar="ENDPOINT",
                     help=f"where the service's zenoh listens (default {DEFAULT_ENDPOINT})")
+    ap.add_argument("--operator-password-file", default=None, metavar="FILE",
+                    help="pages start read-only and take commands once given the password in FILE (checked by "
+                         "this server); required with --host beyond loopback unless --read-only (docs/web.md)")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     args = ap.parse_args(argv)
+    password = None
+    if args.operator_password_file:
+        try:
+            password = Path(args.operator_password_file).read_text().strip()
+        except OSError as exc:
+            print(f"quadstation web: cannot read {args.operator_password_file}: {exc.strerror}", file=sys.stderr)
+            return 2
+        if not password:
+            print(f"quadstation web: {args.operator_password_file} is empty", file=sys.stderr)
+            return 2
     try:
         gs = start_web(port=args.port, host=args.host, zenoh_connect=args.zenoh_connect, read_only=args.read_only,
-                       allow_remote=args.allow_remote)
+                       allow_remote=args.allow_remote, operator_password=password)
     except (ValueError, OSError, ConnectionError) as exc:
         print(f"quadstation web: {exc}", file=sys.stderr)
         return 2
