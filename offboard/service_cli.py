@@ -187,11 +187,11 @@ def rms_text(rms) -> str:
 
 def refusals_text(svc) -> str:
     """', N measurements refused (cause n, ...)' when the vehicle sent some the service refused, else ''."""
-    refused = {k: v for k, v in svc.assembler.refused.items() if v}
-    if not refused:
-        return ""
-    return (f", {sum(refused.values())} measurements refused ("
-            + ", ".join(f"{k} {v}" for k, v in refused.items()) + ")")
+    from offboard.service.state import counts_text
+
+    refused = svc.assembler.refused
+    n = sum(refused.values())
+    return f", {n} measurements refused ({counts_text(refused)})" if n else ""
 
 
 def result_line(svc, mission: str, controller: str, result) -> str:

@@ -176,6 +176,7 @@ class VehicleRuntime:
         self.lockstep_ticks = 0
         self.messages_handled = 0
         self.errors = 0
+        self._signing_reported = (0, -1e9)     # (refusals, time) of the last STATUSTEXT about signing
         self.t_start = clock()
         self._stop = threading.Event()
         self.thread: threading.Thread | None = None
@@ -403,11 +404,12 @@ class VehicleRuntime:
 
     def _report_signing(self, now: float) -> None:
         refused = sum(link.counters.signing_refused for link in self.links)
-        seen, t_last = getattr(self, "_signing_reported", (0, -1e9))
+        seen, t_last = self._signing_reported
         if refused > seen and now - t_last >= 1.0:
-            c = [link.counters for link in self.links]
-            causes = {"unsigned": sum(x.unsigned for x in c), "bad signature": sum(x.bad_signature for x in c),
-                      "replay": sum(x.replay for x in c), "stale": sum(x.stale_stream for x in c)}
+            causes: dict[str, int] = {}
+            for link in self.links:
+                for cause, n in link.counters.signing_causes().items():
+                    causes[cause] = causes.get(cause, 0) + n
             text = ", ".join(f"{k} {v}" for k, v in causes.items() if v)
             self.vehicle.say(4, f"Signing: refused {refused} msgs ({text})"[:50])
             self._signing_reported = (refused, now)

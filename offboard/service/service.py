@@ -49,7 +49,7 @@ from offboard.service.flight_plan import FlightPlan
 from offboard.service.loop import FixedRateLoop, LoopTick
 from offboard.service.period import ControlPeriod, Measurement
 from offboard.service.publisher import Publisher
-from offboard.service.state import StateAssembler
+from offboard.service.state import StateAssembler, counts_text
 from offboard.service.watchdog import Watchdog
 from offboard.types import State
 
@@ -100,7 +100,7 @@ class OffboardService(Actions):
         self.link_ok = False
         self.publisher: Publisher | None = Publisher(self) if config.telemetry else None
         self._t_att: float | None = None
-        self._refused_reported, self._refused_seen, self._refusal_report_t = 0, {}, -math.inf
+        self._refused_seen, self._refusal_report_t = {}, -math.inf   # the refusals last warned about
         self._lockstep_lock = threading.RLock()   # _step sends (and counts) its setpoint inside a period
         self._lockstep_vt = -1
         self._lockstep_ticks = 0
@@ -434,18 +434,18 @@ class OffboardService(Actions):
         """A warning, at most once per REFUSAL_REPORT s, when the vehicle sent implausible measurements: how many,
         by cause (offboard.service.state.BOUNDS). The period flies on the last good state meanwhile; refusals
         for longer than the staleness bound are the stale-state failsafe's (ControlPeriod)."""
-        refused = self.assembler.refused
-        total = sum(refused.values())
-        if total < self._refused_reported:              # the assembler was reset (a new connection)
-            self._refused_reported, self._refused_seen = 0, {}
-        if total == self._refused_reported or now - self._refusal_report_t < REFUSAL_REPORT:
+        if now - self._refusal_report_t < REFUSAL_REPORT:
             return
-        new = {k: v - self._refused_seen.get(k, 0) for k, v in refused.items()}
-        causes = ", ".join(f"{k} {v}" for k, v in new.items() if v)
-        n = total - self._refused_reported
-        self.event(f"refused {n} measurement{'s' if n != 1 else ''} from the vehicle ({causes}); flying on the last "
-                   "good state", "warning")
-        self._refused_reported, self._refused_seen, self._refusal_report_t = total, dict(refused), now
+        refused, seen = self.assembler.refused, self._refused_seen
+        if any(v < seen.get(k, 0) for k, v in refused.items()):       # the assembler was reset (a new connection)
+            seen = {}
+        new = {k: v - seen.get(k, 0) for k, v in refused.items()}
+        n = sum(new.values())
+        if n == 0:
+            return
+        self.event(f"refused {n} measurement{'s' if n != 1 else ''} from the vehicle ({counts_text(new)}); flying "
+                   "on the last good state", "warning")
+        self._refused_seen, self._refusal_report_t = dict(refused), now
 
     def _await_measurement(self, tick: LoopTick) -> None:
         """A period whose measurement has not arrived yet (the vehicle's step or its telemetry ran late) waits for

@@ -69,6 +69,11 @@ def _all_finite(vals) -> bool:
     return all(isfinite(v) for v in vals)
 
 
+def counts_text(counts: dict[str, int]) -> str:
+    """'non-finite 3, out of bounds 1': the non-zero counts by cause, in their order."""
+    return ", ".join(f"{k} {v}" for k, v in counts.items() if v)
+
+
 def implausible(vals, bounds) -> str:
     """Why a sample is refused: "non-finite", "out of bounds" (a field beyond its bound), or "" if it is plausible."""
     if not _all_finite(vals):

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.signing import REFUSALS as SIGNING_REFUSALS
 from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
 
 STX_V1 = 0xFE
@@ -46,6 +47,10 @@ NEWER_PAYLOAD_LENGTHS = {
     mavlink2.MAVLINK_MSG_ID_TIMESYNC: 18,            # + target_system, target_component
     mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: 51,  # + thrust_body[3]
 }
+
+
+# gcs.signing's refusal causes and the DropCounters field that counts each
+SIGNING_COUNTERS = {cause: cause.replace(" ", "_") for cause in SIGNING_REFUSALS}
 
 
 @dataclass
@@ -75,7 +80,11 @@ class DropCounters:
 
     @property
     def signing_refused(self) -> int:
-        return self.unsigned + self.bad_signature + self.replay + self.stale_stream
+        return sum(getattr(self, f) for f in SIGNING_COUNTERS.values())
+
+    def signing_causes(self) -> dict[str, int]:
+        """The signing refusals by the verifier's cause names (gcs.signing.REFUSALS)."""
+        return {cause: getattr(self, f) for cause, f in SIGNING_COUNTERS.items()}
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -200,7 +209,8 @@ class FrameCodec:
         if self.verifier is not None:
             cause = self.verifier.check(frame)
             if cause:
-                setattr(c, cause.replace(" ", "_"), getattr(c, cause.replace(" ", "_")) + 1)
+                field_name = SIGNING_COUNTERS[cause]
+                setattr(c, field_name, getattr(c, field_name) + 1)
                 return None
         c.frames += 1
         return msg
