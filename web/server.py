@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import hmac
-import ipaddress
 import logging
 import math
 import sys
@@ -26,6 +25,7 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
+from gcs.telemetry.access import is_loopback_host
 from gcs.telemetry.bus import CommandClient, CommandError, TelemetrySubscriber
 from gcs.telemetry.session import DEFAULT_ENDPOINT, open_session
 from web.frames import attitude_to_viser_wxyz, home_offset_ned, ned_to_viser
@@ -39,14 +39,6 @@ ARM = 0.12                 # m, drawn arm length (the Rolling Spider's is 6 cm; 
 MISSIONS = ("circle", "hover", "figure8", "ch6", "square")
 AXIS_COLORS = ("#e74c3c", "#27ae60", "#2d9cdb", "#9b51e0")
 
-
-def _is_loopback(host: str) -> bool:
-    if host in ("localhost",):
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 # seconds before the newest sample on x, not a date (uPlot's default x scale is time)
@@ -97,13 +89,13 @@ def _series(labels: tuple[str, ...]) -> tuple:
 class GroundStation:
     def __init__(self, *, host: str = "127.0.0.1", port: int = 8080, zenoh_connect: str | None = DEFAULT_ENDPOINT,
                  read_only: bool = False, allow_remote: bool = False, operator_password: str | None = None):
-        if not _is_loopback(host) and not allow_remote:
+        if not is_loopback_host(host) and not allow_remote:
             raise ValueError(f"binding the web view to {host} exposes vehicle commands beyond this machine; pass "
                              "--allow-remote to do it on purpose")
-        if not _is_loopback(host) and not read_only and not operator_password:
+        if not is_loopback_host(host) and not read_only and not operator_password:
             raise ValueError(f"the web view on {host} with commands enabled needs an operator credential: pass "
                              "--operator-password-file FILE (or --read-only); docs/web.md, 'Who may command'")
-        if not _is_loopback(host):
+        if not is_loopback_host(host):
             print(f"WARNING: the web view listens on {host}:{port}; anyone who reaches it sees the vehicles"
                   + (" (read-only mode)" if read_only else "; only a page given the operator password commands"),
                   file=sys.stderr, flush=True)

@@ -1,9 +1,17 @@
-"""Who may join the zenoh network and what they may do: zenoh's own user/password authentication
-(`transport/auth/usrpwd`) and access control (`access_control`), enforced by `quadstation router`. The service
-checks nothing that zenoh can enforce.
+"""Who may join the zenoh network and what they may do: zenoh's own TLS links (`transport/link/tls`),
+user/password authentication (`transport/auth/usrpwd`) and access control (`access_control`), enforced by
+`quadstation router`. The service checks nothing that zenoh can enforce.
 
-    quadstation router --credentials users.txt --read-only monitor --read-only viewer
-    QUADSTATION_ZENOH_USER=operator QUADSTATION_ZENOH_PASSWORD_FILE=op.pw quadstation up --zenoh-connect tcp/...
+    quadstation router --listen tls/0.0.0.0:7447 --tls-cert router.pem --tls-key router.key \
+        --credentials users.txt --read-only monitor --read-only viewer
+    QUADSTATION_ZENOH_TLS_CA=ca.pem QUADSTATION_ZENOH_USER=operator QUADSTATION_ZENOH_PASSWORD_FILE=op.pw \
+        quadstation up --zenoh-connect tls/router.example:7447
+
+TLS: the router proves who it is with a certificate (`--tls-cert`, `--tls-key`: PEM files) on its `tls/`
+endpoints and everything on those links is encrypted; a joining session trusts the authority in
+QUADSTATION_ZENOH_TLS_CA (a PEM file; without it, the system's roots) and checks the router's name against the
+certificate. Without TLS, usrpwd still keeps the password off the wire (zenoh answers a challenge), but the
+telemetry and the commands cross the network in the clear.
 
 The credentials file is zenoh's dictionary: one `user:password` per line (or `user:<sha256 of the password>`).
 Without credentials a session cannot join such a router. A read-only identity may subscribe to everything and
@@ -16,6 +24,7 @@ never from the command line).
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import secrets
@@ -24,6 +33,7 @@ from pathlib import Path
 
 ENV_USER = "QUADSTATION_ZENOH_USER"
 ENV_PASSWORD_FILE = "QUADSTATION_ZENOH_PASSWORD_FILE"
+ENV_TLS_CA = "QUADSTATION_ZENOH_TLS_CA"
 COMMANDS = "quad/*/cmd/**"
 EVERYTHING = "quad/**"
 
@@ -58,6 +68,62 @@ def credentials_from_env(env=os.environ) -> Credentials | None:
     except OSError as exc:
         raise AccessError(f"cannot read the zenoh password file {path}: {exc.strerror}") from None
     return Credentials(user, password)
+
+
+def _pem(path: str | Path, marker: str, what: str) -> Path:
+    """``path`` resolved, after checking that it is a readable PEM file holding ``marker``; AccessError if not."""
+    p = Path(path)
+    try:
+        text = p.read_text(errors="replace")
+    except OSError as exc:
+        raise AccessError(f"cannot read the {what} {p}: {exc.strerror}") from None
+    if "-----BEGIN " not in text or f"{marker}-----" not in text:     # PRIVATE KEY: PKCS#8, EC or RSA
+        raise AccessError(f"{p} is not a PEM {what} (no '-----BEGIN ...{marker}-----' line)")
+    return p.resolve()
+
+
+def is_loopback_host(host: str) -> bool:
+    """Whether a host name or address is this machine only (localhost, 127.0.0.0/8, ::1); False for any other
+    name, which may resolve anywhere."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def beyond_loopback(endpoint: str) -> bool:
+    """Whether a zenoh endpoint (tcp/HOST:PORT, udp/..., tls/...) is reachable from other machines."""
+    _, _, rest = endpoint.partition("/")
+    return not is_loopback_host(rest.split("#")[0].rsplit(":", 1)[0].strip("[]"))
+
+
+def tls_ca_from_env(env=os.environ) -> Path | None:
+    """The certificate authority of QUADSTATION_ZENOH_TLS_CA that a joining session trusts, or None."""
+    path = env.get(ENV_TLS_CA)
+    return _pem(path, "CERTIFICATE", f"TLS authority ({ENV_TLS_CA})") if path else None
+
+
+def client_tls(ca: str | Path) -> dict:
+    """transport/link/tls of a session that joins a tls/ endpoint and trusts the authority in ``ca``."""
+    return {"root_ca_certificate": str(_pem(ca, "CERTIFICATE", "TLS authority")), "verify_name_on_connect": True}
+
+
+@dataclass(frozen=True)
+class RouterTls:
+    """The certificate and key a router serves its tls/ endpoints with (`--tls-cert`, `--tls-key`)."""
+
+    certificate: Path
+    private_key: Path
+
+    def __post_init__(self):
+        object.__setattr__(self, "certificate", _pem(self.certificate, "CERTIFICATE", "TLS certificate"))
+        object.__setattr__(self, "private_key", _pem(self.private_key, "PRIVATE KEY", "TLS private key"))
+
+    def apply(self, cfg) -> None:
+        cfg.insert_json5("transport/link/tls", json.dumps({
+            "listen_certificate": str(self.certificate), "listen_private_key": str(self.private_key)}))
 
 
 def read_users(path: str | Path) -> list[str]:

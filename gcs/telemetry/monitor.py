@@ -213,19 +213,36 @@ def router_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--read-only", action="append", default=[], metavar="USER",
                     help="with --credentials: USER may subscribe but not command (quad/*/cmd/**) nor put telemetry "
                          "(repeatable); every other user is an operator")
+    ap.add_argument("--tls-cert", default=None, metavar="PEM",
+                    help="the router's certificate for its tls/ endpoints (e.g. --listen tls/0.0.0.0:7447); clients "
+                         "trust its authority with QUADSTATION_ZENOH_TLS_CA")
+    ap.add_argument("--tls-key", default=None, metavar="PEM", help="the private key of --tls-cert")
     ap.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (tests)")
     args = ap.parse_args(argv)
     listen = args.listen or [DEFAULT_ENDPOINT]
-    access = None
+    access = tls = None
     if args.read_only and not args.credentials:
         ap.error("--read-only needs --credentials")
-    if args.credentials:
-        from gcs.telemetry.access import AccessError, RouterAccess
-        try:
+    if bool(args.tls_cert) != bool(args.tls_key):
+        ap.error("--tls-cert and --tls-key go together")
+    has_tls = any(e.startswith("tls/") for e in listen)
+    if args.tls_cert and not has_tls:
+        ap.error("--tls-cert serves tls/ endpoints only: add one, e.g. --listen tls/0.0.0.0:7447")
+    if has_tls and not args.tls_cert:
+        ap.error("a tls/ endpoint needs --tls-cert and --tls-key")
+    from gcs.telemetry.access import AccessError, RouterAccess, RouterTls, beyond_loopback
+    try:
+        if args.credentials:
             access = RouterAccess(Path(args.credentials), tuple(args.read_only))
-        except AccessError as exc:
-            print(f"quadstation router: {exc}", file=sys.stderr)
-            return 2
+        if args.tls_cert:
+            tls = RouterTls(Path(args.tls_cert), Path(args.tls_key))
+    except AccessError as exc:
+        print(f"quadstation router: {exc}", file=sys.stderr)
+        return 2
+    plain = [e for e in listen if not e.startswith("tls/") and beyond_loopback(e)]
+    if plain:
+        print(f"quadstation router: warning: {', '.join(plain)} carries telemetry and commands in the clear "
+              "beyond this machine; use a tls/ endpoint with --tls-cert (docs/security.md)", file=sys.stderr)
     stop = threading.Event()
     stop_on_signals(stop)
     if args.duration is not None:
@@ -237,7 +254,7 @@ def router_main(argv: Sequence[str] | None = None) -> int:
 
     def run() -> None:
         try:
-            run_router(listen, stop, multicast=args.multicast, ready=ready, access=access)
+            run_router(listen, stop, multicast=args.multicast, ready=ready, access=access, tls=tls)
         except BaseException as e:  # noqa: BLE001
             err.append(e)
             ready.set()

@@ -15,10 +15,11 @@ import json
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import zenoh
 
-from gcs.telemetry.access import Credentials, RouterAccess, credentials_from_env
+from gcs.telemetry.access import Credentials, RouterAccess, RouterTls, client_tls, credentials_from_env, tls_ca_from_env
 
 __all__ = ["DEFAULT_ENDPOINT", "make_config", "open_session", "router_config", "run_router"]
 
@@ -42,10 +43,12 @@ def make_config(
     *,
     multicast: bool = False,
     credentials: Credentials | None = None,
+    tls_ca: str | Path | None = None,
 ) -> zenoh.Config:
     """A zenoh.Config for ``mode`` with explicit connect/listen endpoints (see the module docstring); with
     ``credentials`` (default: gcs.telemetry.access.credentials_from_env()) the session authenticates with them to
-    a router that asks (`quadstation router --credentials`)."""
+    a router that asks (`quadstation router --credentials`); with ``tls_ca`` (default: QUADSTATION_ZENOH_TLS_CA)
+    it trusts that authority's certificates on tls/ endpoints (gcs.telemetry.access)."""
     if mode not in _MODES:
         raise ValueError(f"zenoh mode must be one of {', '.join(_MODES)}, got {mode!r}")
     connect_l = _endpoints(connect)
@@ -71,6 +74,9 @@ def make_config(
     creds = credentials if credentials is not None else credentials_from_env()
     if creds is not None and mode != "router":
         cfg.insert_json5("transport/auth/usrpwd", json.dumps(creds.config()))
+    ca = tls_ca if tls_ca is not None else tls_ca_from_env()
+    if ca is not None and mode != "router":
+        cfg.insert_json5("transport/link/tls", json.dumps(client_tls(ca)))
     return cfg
 
 
@@ -82,16 +88,18 @@ def open_session(
     multicast: bool = False,
     join_timeout: float = JOIN_TIMEOUT,
     credentials: Credentials | None = None,
+    tls_ca: str | Path | None = None,
 ) -> zenoh.Session:
     """Open a zenoh session. A session that only joins (a client, see make_config) needs an endpoint that
     answers: it tries again every half second for join_timeout s (the service or router may be starting), then
     fails with the endpoints it tried; a listening peer opens at once."""
-    cfg_mode = json.loads(make_config(mode, connect, listen, multicast=multicast,
-                                      credentials=credentials).get_json("mode"))
+    cfg = make_config(mode, connect, listen, multicast=multicast, credentials=credentials, tls_ca=tls_ca)
+    cfg_mode = json.loads(cfg.get_json("mode"))
     end = time.monotonic() + max(0.0, join_timeout)
     while True:
         try:
-            return zenoh.open(make_config(mode, connect, listen, multicast=multicast, credentials=credentials))
+            return zenoh.open(make_config(mode, connect, listen, multicast=multicast, credentials=credentials,
+                                          tls_ca=tls_ca))
         except zenoh.ZError as e:
             if cfg_mode != "client" or time.monotonic() >= end:
                 raise ConnectionError(
@@ -102,12 +110,18 @@ def open_session(
 
 
 def router_config(listen: str | Sequence[str] = (DEFAULT_ENDPOINT,), *, multicast: bool = False,
-                  access: RouterAccess | None = None) -> zenoh.Config:
+                  access: RouterAccess | None = None, tls: RouterTls | None = None) -> zenoh.Config:
     """Config of a zenoh router listening on ``listen`` (loopback by default; tcp/0.0.0.0:7447 for a LAN);
-    ``access``: who may join and what a read-only identity may not do (gcs.telemetry.access)."""
-    cfg = make_config("router", None, list(_endpoints(listen)) or [DEFAULT_ENDPOINT], multicast=multicast)
+    ``access``: who may join and what a read-only identity may not do; ``tls``: the certificate of its tls/
+    endpoints (gcs.telemetry.access). ValueError for a tls/ endpoint without a certificate."""
+    listen_l = list(_endpoints(listen)) or [DEFAULT_ENDPOINT]
+    if tls is None and any(e.startswith("tls/") for e in listen_l):
+        raise ValueError("a tls/ endpoint needs the router's certificate and key (--tls-cert, --tls-key)")
+    cfg = make_config("router", None, listen_l, multicast=multicast)
     if access is not None:
         access.apply(cfg)
+    if tls is not None:
+        tls.apply(cfg)
     return cfg
 
 
@@ -118,11 +132,12 @@ def run_router(
     multicast: bool = False,
     ready: threading.Event | None = None,
     access: RouterAccess | None = None,
+    tls: RouterTls | None = None,
 ) -> None:
     """Run a zenoh router (a session in router mode) until ``stop_event`` is set; sets ``ready`` once open."""
     stop_event = stop_event or threading.Event()
     try:
-        session = zenoh.open(router_config(listen, multicast=multicast, access=access))
+        session = zenoh.open(router_config(listen, multicast=multicast, access=access, tls=tls))
     except zenoh.ZError as e:
         raise ConnectionError(f"zenoh router could not listen on {_endpoints(listen)}: {e}") from e
     try:
