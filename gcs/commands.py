@@ -164,5 +164,6 @@ class CommandClient:
             interval = 1e6 / float(hz)
         return self.long(M.MAV_CMD_SET_MESSAGE_INTERVAL, int(msg_id), interval, **kw)
 
-    def request_message(self, msg_id: int, **kw) -> int:
-        return self.long(M.MAV_CMD_REQUEST_MESSAGE, int(msg_id), **kw)
+    def request_message(self, msg_id: int, *params: float, **kw) -> int:
+        """REQUEST_MESSAGE; params are param2.. (e.g. AVAILABLE_MODES' mode index)."""
+        return self.long(M.MAV_CMD_REQUEST_MESSAGE, int(msg_id), *params, **kw)

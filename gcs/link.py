@@ -9,7 +9,8 @@ HEARTBEAT, vehicle discovery and per-vehicle link health (docs/gcs.md).
 
 Threading model: on the wall clock (gcs.clock.WALL, the default) one daemon thread per Link ("reader") waits on
 the transport with select() until the next absolute deadline (time.monotonic()) of our HEARTBEAT or of the 10 Hz
-health check, parses every frame with pymavlink's v20 `common` dialect, updates the vehicle table, then hands the
+health check, parses every frame with the project's dialect (gcs.dialect: pymavlink's v20 `development`, common
+plus the standard modes messages), updates the vehicle table, then hands the
 message to each matching subscription: callbacks run on the reader thread (keep them short and never block or
 wait in them), while expectations (`expect`, `wait`) queue the message for the caller's thread. `send()` may be
 called from any thread (a lock serialises packing and the sequence number).
@@ -29,7 +30,6 @@ events you did not cause, and `expect` around anything you send.
 from __future__ import annotations
 
 import math
-import os
 import queue
 import re
 import select
@@ -40,12 +40,10 @@ from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from gcs.clock import WALL  # noqa: E402
-from gcs.realtime import RealtimeResult, check_priority, request_realtime  # noqa: E402
-from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing  # noqa: E402
+from gcs.clock import WALL
+from gcs.dialect import dialect as mavlink2
+from gcs.realtime import RealtimeResult, check_priority, request_realtime
+from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
 
 M = mavlink2
 URL_FORMS = ("udpin://HOST:PORT", "udpout://HOST:PORT", "tcp://HOST:PORT", "serial:///dev/DEVICE:BAUD",

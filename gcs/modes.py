@@ -11,16 +11,25 @@ RTL 6, LAND 9, BRAKE 17), DO_SET_MODE carries (CUSTOM_MODE_ENABLED, number).
     ap = autopilot_for(heartbeat.autopilot, is_sim=True)   # what differs between autopilots for the service
     ap.offboard_mode            # (base_mode, custom_mode, custom_sub_mode) for MAV_CMD_DO_SET_MODE
     ap.mode_name(base, custom)  # "OFFBOARD", "AUTO.LOITER", "GUIDED", ...
+    ap.standard_modes[STD_LAND] # the DO_SET_MODE parameters of a MAVLink standard mode (gcs.standard_modes'
+                                # fallback for a vehicle without the standard modes protocol)
+
+Standard modes (MAV_STANDARD_MODE, numbered as pymavlink 2.4.50 and PX4 1.15 number them: gcs.dialect): PX4 1.15
+maps POSCTL to POSITION_HOLD, ALTCTL to ALTITUDE_HOLD, AUTO.RTL to SAFE_RECOVERY, AUTO.MISSION, AUTO.LAND and
+AUTO.TAKEOFF to MISSION, LAND and TAKEOFF on a multicopter (lib/modes/standard_modes.hpp); every other mode is
+NON_STANDARD. For ArduCopter the table is ours (the closest mode; it has no takeoff mode).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as M  # noqa: E402
+
+from gcs.dialect import dialect as D  # noqa: E402
 
 CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
@@ -30,6 +39,25 @@ MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN
 SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
 # ArduCopter modes (ArduCopter/mode.h)
 ACM_STABILIZE, ACM_GUIDED, ACM_LOITER, ACM_RTL, ACM_LAND, ACM_BRAKE = 0, 4, 5, 6, 9, 17
+ACM_ALT_HOLD, ACM_AUTO = 2, 3
+# MAVLink standard modes (MAV_STANDARD_MODE of gcs.dialect; see the module docstring for the numbering)
+STD_NON_STANDARD = D.MAV_STANDARD_MODE_NON_STANDARD
+STD_POSITION_HOLD = D.MAV_STANDARD_MODE_POSITION_HOLD
+STD_ORBIT = D.MAV_STANDARD_MODE_ORBIT
+STD_CRUISE = D.MAV_STANDARD_MODE_CRUISE
+STD_ALTITUDE_HOLD = D.MAV_STANDARD_MODE_ALTITUDE_HOLD
+STD_SAFE_RECOVERY = D.MAV_STANDARD_MODE_SAFE_RECOVERY
+STD_MISSION = D.MAV_STANDARD_MODE_MISSION
+STD_LAND = D.MAV_STANDARD_MODE_LAND
+STD_TAKEOFF = D.MAV_STANDARD_MODE_TAKEOFF
+
+
+def standard_mode_name(standard_mode: int) -> str:
+    """'POSITION_HOLD', 'LAND', ... ('STANDARD_MODE(n)' for a number the dialect does not know)."""
+    e = D.enums["MAV_STANDARD_MODE"].get(int(standard_mode))
+    if e is None or e.name.endswith("ENUM_END"):
+        return f"STANDARD_MODE({int(standard_mode)})"
+    return e.name.removeprefix("MAV_STANDARD_MODE_")
 
 
 def encode_custom_mode(main: int, sub: int = 0) -> int:
@@ -52,6 +80,7 @@ class Autopilot:
     hold_mode: tuple[int, int, int]        # the autopilot's own position hold (our failsafe hand-back)
     offboard_name: str
     hold_name: str
+    standard_modes: dict = field(default_factory=dict, hash=False)   # MAV_STANDARD_MODE -> DO_SET_MODE parameters
 
     def mode_name(self, base_mode: int, custom_mode: int) -> str:
         if self.kind == "ardupilot":
@@ -80,10 +109,19 @@ SETPOINT_MESSAGES = frozenset({
     "SET_POSITION_TARGET_GLOBAL_INT",
 })
 
+PX4_STANDARD_MODES = {
+    STD_POSITION_HOLD: (CUSTOM, MAIN_POSCTL, 0), STD_ALTITUDE_HOLD: (CUSTOM, MAIN_ALTCTL, 0),
+    STD_SAFE_RECOVERY: (CUSTOM, MAIN_AUTO, SUB_RTL), STD_MISSION: (CUSTOM, MAIN_AUTO, SUB_MISSION),
+    STD_LAND: (CUSTOM, MAIN_AUTO, SUB_LAND), STD_TAKEOFF: (CUSTOM, MAIN_AUTO, SUB_TAKEOFF),
+}
+ARDUCOPTER_STANDARD_MODES = {
+    STD_POSITION_HOLD: (CUSTOM, ACM_LOITER, 0), STD_ALTITUDE_HOLD: (CUSTOM, ACM_ALT_HOLD, 0),
+    STD_SAFE_RECOVERY: (CUSTOM, ACM_RTL, 0), STD_MISSION: (CUSTOM, ACM_AUTO, 0), STD_LAND: (CUSTOM, ACM_LAND, 0),
+}
 PX4 = dict(offboard_mode=(CUSTOM, MAIN_OFFBOARD, 0), hold_mode=(CUSTOM, MAIN_AUTO, SUB_LOITER),
-           offboard_name="OFFBOARD", hold_name="AUTO.LOITER")
+           offboard_name="OFFBOARD", hold_name="AUTO.LOITER", standard_modes=PX4_STANDARD_MODES)
 ARDUCOPTER = dict(offboard_mode=(CUSTOM, ACM_GUIDED, 0), hold_mode=(CUSTOM, ACM_BRAKE, 0),
-                  offboard_name="GUIDED", hold_name="BRAKE")
+                  offboard_name="GUIDED", hold_name="BRAKE", standard_modes=ARDUCOPTER_STANDARD_MODES)
 
 
 def autopilot_for(mav_autopilot: int, *, is_sim: bool = False) -> Autopilot:

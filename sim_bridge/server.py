@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.dialect import dialect as D
 from gcs.modes import SETPOINT_MESSAGES, decode_custom_mode
 from gcs.realtime import check_priority, request_realtime
 from offboard.model.vehicle import Vehicle, load_vehicle
@@ -366,6 +367,7 @@ class VehicleRuntime:
             v.say(3, f"step error: {exc}"[:100])
         self.ticks += 1
         now = v.t
+        self._mode_changes()
         self.telemetry.dropped = sum(lk.counters.dropped for lk in self.links)
         for link in self.links:
             link.begin_batch()
@@ -382,6 +384,14 @@ class VehicleRuntime:
         for link in self.links:
             link.flush()
         self.busy_time += time.perf_counter() - t0
+
+    def _mode_changes(self) -> None:
+        """A change of mode (or of the intended mode) sends CURRENT_MODE at once on every link that streams it, as
+        the standard modes protocol asks."""
+        if self.telemetry.modes.observe():
+            for link in self.links:
+                if link.telemetry.intervals.get(D.MAVLINK_MSG_ID_CURRENT_MODE) is not None:
+                    link.telemetry.request(D.MAVLINK_MSG_ID_CURRENT_MODE)
 
     def flush_statustext(self) -> None:
         q = self.vehicle.statustexts

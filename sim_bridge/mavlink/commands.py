@@ -5,7 +5,9 @@ Results follow PX4 and the MAVLink command protocol:
 - TEMPORARILY_REJECTED: valid but not possible now (arming checks, disarming in the air, OFFBOARD without a
   setpoint stream, a mission start without a mission, ...), with the reason in a STATUSTEXT;
 - DENIED: invalid parameters (an arm action other than 0/1, a mode the vehicle does not have, a takeoff
-  altitude below home, a message that cannot be streamed or requested);
+  altitude below home, a message that cannot be streamed or requested, an AVAILABLE_MODES index out of range);
+- FAILED: a standard mode the vehicle does not have (MAV_CMD_DO_SET_STANDARD_MODE: the standard modes protocol
+  and PX4 answer FAILED; sim_bridge.mavlink.modes);
 - UNSUPPORTED: a command the vehicle does not implement.
 Retransmissions (the same command from the same sender with confirmation > 0 and the same parameters within
 RETRANSMIT_WINDOW) get the first answer again without being executed twice.
@@ -24,8 +26,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.dialect import dialect as D
 from gcs.modes import MAIN_AUTO
 from sim_bridge.mavlink.identity import ModeError, mode_from_px4
+from sim_bridge.mavlink.modes import ModeRequestError, StandardModeUnsupported
 from sim_bridge.mavlink.telemetry import STREAMABLE
 from sim_bridge.vehicle import ERROR, Outcome, Result
 
@@ -142,6 +146,8 @@ class CommandHandler:
             return self._deny(f"Arm/disarm: param1 {action!r} is neither 1 (arm) nor 0 (disarm)"), []
         if c == M.MAV_CMD_DO_SET_MODE:
             return self.set_mode(cmd), []
+        if c == D.MAV_CMD_DO_SET_STANDARD_MODE:
+            return self.set_standard_mode(cmd), []
         if c == M.MAV_CMD_NAV_TAKEOFF:
             yaw = cmd.given(4)
             return v.takeoff(cmd.given(7), cmd.given(5), cmd.given(6),
@@ -198,6 +204,17 @@ class CommandHandler:
             return self._deny(f"Set mode: {exc}")
         return self.vehicle.set_mode(mode)
 
+    def set_standard_mode(self, cmd: Command) -> Outcome:
+        try:
+            mode = self.telemetry.modes.mode_for(cmd.p(1))
+        except StandardModeUnsupported as exc:
+            text = f"Set standard mode: {exc}"
+            self.vehicle.say(ERROR, text[:150])
+            return Outcome(Result.FAILED, text)
+        except ModeRequestError as exc:
+            return self._deny(f"Set standard mode: {exc}")
+        return self.vehicle.set_mode(mode)
+
     def set_mission_current(self, cmd: Command) -> Outcome:
         mission = self.vehicle.mission
         seq = cmd.p(1)
@@ -222,6 +239,11 @@ class CommandHandler:
         if not math.isfinite(mid) or mid != math.floor(mid) or not 0 <= mid < 2**24:
             return self._deny(f"Request message: id {mid!r} invalid"), []
         mid = int(mid)
+        if mid == D.MAVLINK_MSG_ID_AVAILABLE_MODES:
+            try:
+                return Outcome(Result.ACCEPTED), self.telemetry.modes.available_modes(cmd.p(2))
+            except ModeRequestError as exc:
+                return self._deny(f"Request AVAILABLE_MODES: {exc}"), []
         if mid in STREAMABLE or mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             msg = self.telemetry.build(mid)
             if msg is not None:

@@ -12,7 +12,7 @@ frames and decodes them with pymavlink; what cannot be used is counted by cause 
     oversized    a payload longer than the message's newest known definition (MAVLink 2 payloads may be
                  shorter, trailing zeros are truncated on the wire; longer is an error)
     bad_crc      checksum mismatch (the frame's bytes are skipped, as the C library does)
-    unknown_id   a message id not in common.xml
+    unknown_id   a message id the dialect does not know (gcs.dialect: common.xml plus the standard modes messages)
     wrong_target a message addressed to another system or component
     malformed    anything else pymavlink refuses (bad incompat flags, bad signature, undecodable payload)
 """
@@ -24,8 +24,7 @@ import socket
 import threading
 from dataclasses import asdict, dataclass
 
-from pymavlink.dialects.v20 import common as mavlink2
-
+from gcs.dialect import dialect as mavlink2
 from gcs.signing import REFUSALS as SIGNING_REFUSALS
 from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
 

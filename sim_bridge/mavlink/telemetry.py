@@ -9,7 +9,8 @@ per period is the most there is); MAV_CMD_REQUEST_MESSAGE queues one message now
 Units and frames follow common.xml: LOCAL_POSITION_NED and GLOBAL_POSITION_INT in the local NED frame around
 home (flat earth), ATTITUDE / ATTITUDE_QUATERNION with body rates (FRD), ODOMETRY pose in MAV_FRAME_LOCAL_NED
 and velocity and rates in MAV_FRAME_BODY_FRD (as PX4 sends it), HIGHRES_IMU the specific force and body rates,
-BATTERY_STATUS from the battery model, EXTENDED_SYS_STATE the land detector.
+BATTERY_STATUS from the battery model, EXTENDED_SYS_STATE the land detector, CURRENT_MODE and
+AVAILABLE_MODES_MONITOR the standard modes microservice (sim_bridge.mavlink.modes).
 """
 
 from __future__ import annotations
@@ -20,8 +21,10 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from gcs.dialect import dialect as D
 from offboard.model.rotation import rotation_matrix
 from sim_bridge.mavlink.identity import heartbeat
+from sim_bridge.mavlink.modes import StandardModes
 
 M = mavlink2
 NAN = float("nan")
@@ -44,6 +47,8 @@ DEFAULT_RATES: dict[int, float] = {
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
     M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    D.MAVLINK_MSG_ID_CURRENT_MODE: 0.5,          # PX4's rate; also sent on a change (VehicleRuntime.tick)
+    D.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR: 0.0,   # the set of modes never changes: off until asked
     M.MAVLINK_MSG_ID_ATTITUDE_TARGET: 0.0,
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 0.0,
     M.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET: 0.0,
@@ -135,6 +140,7 @@ class Telemetry:
         self.identity = identity
         self.load = 0.0             # main loop load 0..1 (the server sets it)
         self.dropped = 0            # frames dropped by all links (the server sets it)
+        self.modes = StandardModes(vehicle)
         self._builders = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
@@ -156,6 +162,8 @@ class Telemetry:
             M.MAVLINK_MSG_ID_ACTUATOR_CONTROL_TARGET: self.actuator_control_target,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self.autopilot_version,
             M.MAVLINK_MSG_ID_MISSION_CURRENT: self.mission_current,
+            D.MAVLINK_MSG_ID_CURRENT_MODE: self.modes.current_mode,
+            D.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR: self.modes.monitor,
         }
         self._cache: dict[int, object] = {}
         self._cache_step = -1
