@@ -119,7 +119,13 @@ def read_tlog(path: str | Path) -> list[tuple[float, object]]:
     whose cut-short last frame is the first of its message type: docs/recording.md.)"""
     from pymavlink import mavutil
 
+    from gcs.dialect import dialect
+
     mlog = mavutil.mavlogfile(str(path), notimestamps=False)
+    # read with the dialect the link spoke (gcs.dialect: CURRENT_MODE and the other standard modes messages too),
+    # not mavutil's process-wide one, which a library should not change
+    mlog.mav = dialect.MAVLink(mlog, srcSystem=mlog.source_system, srcComponent=mlog.source_component)
+    mlog.mav.robust_parsing = mlog.robust_parsing
     out = []
     try:
         while True:
