@@ -27,6 +27,7 @@ from offboard.service.adapters import (
 from offboard.service.config import ConfigError, ServiceError
 
 SIM_PARAMS = ("SIM_THR_MAX_N", "SIM_TQ_MAX_X", "SIM_TQ_MAX_Y", "SIM_TQ_MAX_Z")
+SIM_PROBE_RETRIES = 4        # PARAM_REQUEST_READs after the first one: a real PX4 costs 2.5 s at connect
 _AXES = ("ROLL", "PITCH", "YAW")
 PX4_LOOP_PARAMS = tuple(f"MC_{a}_P" for a in _AXES) + tuple(f"MC_{a}RATE_{k}" for a in _AXES
                                                             for k in ("P", "I", "FF", "K", "MAX")) + (
@@ -54,11 +55,20 @@ def identify(svc):
     svc.paramc = ParamClient(svc.link, svc.sysid, svc.compid)
     is_sim = False
     if info.is_px4:
+        # PX4 does not answer a parameter it lacks, so silence is its "no": ask often enough that a lossy link
+        # (10 % each way loses a round trip in five) is not taken for a real PX4; then the rest must come
         try:
-            svc.params.update({n: svc.paramc.get(n, timeout=0.5, retries=1) for n in SIM_PARAMS})
+            svc.params[SIM_PARAMS[0]] = svc.paramc.get(SIM_PARAMS[0], timeout=0.5, retries=SIM_PROBE_RETRIES)
             is_sim = True
         except ParamError:
             is_sim = False
+        if is_sim:
+            try:
+                svc.params.update({n: svc.paramc.get(n, timeout=0.5, retries=SIM_PROBE_RETRIES)
+                                   for n in SIM_PARAMS[1:]})
+            except ParamError as exc:
+                raise ServiceError(f"the simulated vehicle did not give its limits ({exc}): the link loses too "
+                                   "much to fly") from None
     try:
         svc.autopilot = autopilot_for(info.autopilot, is_sim=is_sim)
     except ValueError as exc:
@@ -122,18 +132,30 @@ def make_adapter(svc):
     return adapter
 
 
+def _read_params(svc, names) -> dict:
+    """The values of ``names`` the vehicle gives. An autopilot does not answer a parameter it lacks, so silence
+    is both "no" and a lost datagram: once some answered (the vehicle has this family), the silent ones are
+    asked again, SIM_PROBE_RETRIES times more, before they count as missing."""
+    values = {}
+    for attempt_retries in (1, SIM_PROBE_RETRIES):
+        for n in names:
+            if n not in values:
+                try:
+                    values[n] = svc.paramc.get(n, timeout=0.5, retries=attempt_retries)
+                except ParamError:
+                    pass
+        if not values or len(values) == len(names):
+            break
+    return values
+
+
 def inner_loop_model(svc) -> InnerLoopModel:
     """The autopilot's attitude and rate loops from its parameters (the sim's MC_* and SIM_MOT_TC, PX4's MC_*,
     ArduPilot's ATC_*), or, when they cannot be read, InnerLoopModel.default with a warning (the identified model
     replaces it in flight: offboard/inner_loop/identify.py)."""
     kind, v = svc.autopilot.kind, svc.vehicle
     names = {"sim": SIM_LOOP_PARAMS, "px4": PX4_LOOP_PARAMS, "ardupilot": ARDUPILOT_LOOP_PARAMS}.get(kind, ())
-    values, missing = {}, []
-    for n in names:
-        try:
-            values[n] = svc.paramc.get(n, timeout=0.5, retries=1)
-        except ParamError:
-            missing.append(n)
+    values = _read_params(svc, names)
     try:
         if kind == "sim":
             model = InnerLoopModel.from_sim(values, v, lag=float(values.get("SIM_MOT_TC", 0.0)))
