@@ -69,6 +69,9 @@ def display_due(last: dict[str, float], topic: str, now: float, period: float) -
     return False
 
 
+DROPPED_TOPICS = frozenset({"events"})      # full-rate topics zenoh may drop under congestion (see below)
+
+
 class TelemetryPublisher:
     """Publishes schema payloads of one vehicle at full rate and a decimated display copy."""
 
@@ -84,8 +87,14 @@ class TelemetryPublisher:
         self.displayed: dict[str, int] = dict.fromkeys(TOPIC_SCHEMAS, 0)
         for topic, cls in TOPIC_SCHEMAS.items():
             enc = _JSON.with_schema(f"{cls.schema}/{cls.version}")
-            # express: each sample leaves at once instead of waiting to be batched with the next (zenoh's option)
-            self._pubs[topic] = session.declare_publisher(key(self.vehicle, topic), encoding=enc, express=express)
+            # express: each sample leaves at once instead of waiting to be batched with the next (zenoh's option).
+            # The full-rate topics BLOCK when zenoh's queue is full rather than drop (zenoh's default): a recording
+            # lost 6-15 periods in a row that way on a loaded machine. Only the publishing thread waits (the
+            # service's telemetry thread, never its loop), and its own bounded queue counts what it drops. The
+            # events, put from any thread, and the display copies (the web page sheds those) still drop.
+            cc = zenoh.CongestionControl.DROP if topic in DROPPED_TOPICS else zenoh.CongestionControl.BLOCK
+            self._pubs[topic] = session.declare_publisher(key(self.vehicle, topic), encoding=enc, express=express,
+                                                          congestion_control=cc)
             if self.display_period is not None:
                 self._display[topic] = session.declare_publisher(display_key(self.vehicle, topic), encoding=enc)
         self._tlog = session.declare_publisher(tlog_key(self.vehicle), encoding=zenoh.Encoding(TLOG_ENCODING))

@@ -36,6 +36,7 @@ TLOG_PERIOD = 0.1            # s between batches of raw link traffic on quad/<ve
 TLOG_HOLD = 2.0              # s of raw link traffic kept while no recorder subscribes
 BACKPRESSURE_S = 2.0         # s of wall time a driven clock's period waits for room in a full telemetry queue
 SESSION_LINGER = 0.2         # s between the last telemetry put and closing the zenoh session
+CLOSE_DRAIN_S = 10.0         # s of wall time close() waits for the telemetry thread to publish what is queued
 PLAN_POINTS = 400            # points of a plan's path on the plan topic
 
 
@@ -56,6 +57,8 @@ class Publisher:
         self._status_key = None
         self._session = self.telemetry = self._commands = None
         self._closed = False
+        self._stopping = False               # close(): the worker publishes what is queued, then ends
+        self._thread: threading.Thread | None = None
 
     def open(self) -> None:
         from gcs.telemetry.bus import CommandServer, TelemetryPublisher
@@ -67,7 +70,8 @@ class Publisher:
         # the link's traffic so far is kept TLOG_HOLD s from now, while zenoh reports a recorder's match (a hold
         # counted from the service's creation cleared it: 1-2 of 2800 lockstep setpoints were missing, twice)
         self._tlog_kept = time.monotonic()
-        threading.Thread(target=self._worker, name=f"telemetry-{cfg.name}", daemon=True).start()
+        self._thread = threading.Thread(target=self._worker, name=f"telemetry-{cfg.name}", daemon=True)
+        self._thread.start()
         self._commands = CommandServer(self._session, cfg.name, command_handlers(self.svc))
 
     # --- from the loop and the actions ------------------------------------------------------------------------
@@ -102,6 +106,7 @@ class Publisher:
         while not self._closed:
             self._ready.wait(0.1)
             self._ready.clear()
+            stopping = self._stopping            # read before draining: what was queued before close() goes out
             while q:
                 r = q.popleft()
                 try:
@@ -125,6 +130,8 @@ class Publisher:
             except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
                 self.errors += 1
                 log.debug("tlog failed: %s", exc)
+            if stopping and not q:
+                return
 
     def pump_tlog(self, final: bool = False) -> None:
         """The raw link traffic for recorders (quad/<vehicle>/link/tlog, gcs.tlog): every frame since the link
@@ -224,6 +231,13 @@ class Publisher:
     def close(self) -> None:
         if self._closed:
             return
+        if self._thread is not None:
+            # the periods still queued are the end of the flight: a driven clock queues faster than the thread
+            # publishes, and a recording of a virtual flight lost its last 3 s when they were dropped here
+            self._stopping = True
+            self._ready.set()
+            self._thread.join(CLOSE_DRAIN_S)
+            self.dropped += len(self._q)
         if self.telemetry is not None:
             try:
                 self.pump_tlog(final=True)
