@@ -23,8 +23,11 @@ against two fixed-rate timelines whose timing `Timing` sets, each fault seeded a
   service's next period (the period finds no new measurement); `measurement_loss`: it never arrives;
   `measurement_repeat`: it arrives twice; `setpoint_late`: a period's setpoint reaches the vehicle after its next
   step (the vehicle holds the previous one a period longer); `link_delay` / `link_jitter`: both ways;
-`field_lies`: a vehicle that lies, each state field NaN, inf or 1e30 with this probability (STATE_FIELDS). Sensor
-  noise and the thesis's perturbations are the vehicle's own parameters (`params`, docs/sim-parameters.md).
+`field_lies`: a vehicle that lies, each state field NaN, inf or 1e30 with this probability (STATE_FIELDS);
+  a faulty link as tc netem makes one, both ways on every datagram: `link_loss` (netem loss), `link_reorder`
+  (netem reorder: that share skips the delay), `outages` (nothing crosses from start to start + duration s after
+  the first mission started; docs/faulty-links.md). Sensor noise and the thesis's perturbations are the
+  vehicle's own parameters (`params`, docs/sim-parameters.md).
 
 Lockstep: the vehicle steps once per setpoint (as `quadstation sim --lockstep`), each of its datagrams takes one
 control period to arrive, so the world's clock keeps the vehicle's time.
@@ -70,10 +73,15 @@ class Timing:
                                        # after the current plan started is s late, on top of the draws
     field_lies: float = 0.0            # probability that each state field the vehicle sends (STATE_FIELDS) is a
                                        # lie: NaN, inf or 1e30 in equal shares (a vehicle that lies, issue 14)
+    # a faulty link, as tc netem makes one (issue 14; docs/faulty-links.md), both ways, on every datagram:
+    link_loss: float = 0.0             # probability that a datagram is lost (netem loss)
+    link_reorder: float = 0.0          # probability that a datagram skips link_delay and link_jitter, overtaking
+                                       # those in flight (netem reorder: needs link_delay)
+    outages: tuple = ()                # ((start, duration), ...) s after the first mission starts: nothing crosses
 
     def __post_init__(self):
         for name in ("vehicle_late", "loop_late", "measurement_late", "measurement_loss", "measurement_repeat",
-                     "setpoint_late", "field_lies"):
+                     "setpoint_late", "field_lies", "link_loss", "link_reorder"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and 0.0 <= v <= 1.0):
                 raise ValueError(f"Timing.{name} is a probability in [0, 1] (got {v!r})")
@@ -86,6 +94,13 @@ class Timing:
                     and math.isfinite(slip[2]) and slip[2] >= 0):
                 raise ValueError(f"Timing.slips: each is ('vehicle' | 'loop', period >= 0, seconds >= 0) (got "
                                  f"{slip!r})")
+        if self.link_reorder > 0 and self.link_delay <= 0:
+            raise ValueError("Timing.link_reorder sends some datagrams ahead of the delayed ones: it needs a "
+                             "link_delay (as netem's reorder does)")
+        for outage in self.outages:
+            if not (len(outage) == 2 and all(isinstance(v, int | float) and math.isfinite(v) for v in outage)
+                    and outage[0] >= 0 and outage[1] > 0):
+                raise ValueError(f"Timing.outages: each is (start >= 0, duration > 0) in seconds (got {outage!r})")
 
 
 # The fields of the state messages a lying vehicle corrupts (Timing.field_lies), by message type.
@@ -113,6 +128,9 @@ class VirtualWorld:
                  signing_key: bytes | None = None):
         self.timing = timing or Timing()
         self.lockstep = bool(lockstep)
+        if self.lockstep and (self.timing.link_loss > 0 or self.timing.outages):
+            raise ValueError("a lockstep world exchanges each step with its setpoint: it cannot lose datagrams "
+                             "(Timing.link_loss, Timing.outages fly in real time)")
         self.clock = VirtualClock()
         self.rng = np.random.default_rng(self.timing.seed)
         desc = vehicle if isinstance(vehicle, Vehicle) else load_vehicle(vehicle)
@@ -128,7 +146,9 @@ class VirtualWorld:
         self.service_link: Link | None = None
         self.services: list[OffboardService] = []
         self.counts = {"vehicle_late": 0, "loop_late": 0, "measurement_late": 0, "measurement_lost": 0,
-                       "measurement_repeated": 0, "setpoint_late": 0, "field_lies": 0}
+                       "measurement_repeated": 0, "setpoint_late": 0, "field_lies": 0, "link_lost": 0,
+                       "link_reordered": 0, "outage_lost": 0, "to_service": 0, "to_vehicle": 0}
+        self.mission_t0: float | None = None     # the world's clock when the first mission started (Timing.outages)
         self._liar = None                # the parser a lying vehicle re-reads its datagrams with (Timing.field_lies)
 
     # --- the timing draws ----------------------------------------------------------------------------------------
@@ -152,12 +172,34 @@ class VirtualWorld:
 
     def _link_delay(self) -> float:
         t = self.timing
+        if t.link_reorder > 0 and self.rng.random() < t.link_reorder:
+            self.counts["link_reordered"] += 1
+            return 0.0
         return t.link_delay + (t.link_jitter * float(self.rng.random()) if t.link_jitter > 0 else 0.0)
+
+    def _link_drops(self) -> bool:
+        """Whether the faulty link (Timing.link_loss, Timing.outages) loses the datagram being sent now."""
+        t = self.timing
+        if t.outages:
+            if self.mission_t0 is None and self.services and self.services[0].plan is not None \
+                    and self.services[0].plan.kind == "mission":
+                self.mission_t0 = self.clock.now()
+            if self.mission_t0 is not None:
+                since = self.clock.now() - self.mission_t0
+                if any(start <= since < start + length for start, length in t.outages):
+                    self.counts["outage_lost"] += 1
+                    return True
+        if t.link_loss > 0 and self.rng.random() < t.link_loss:
+            self.counts["link_lost"] += 1
+            return True
+        return False
 
     def _from_vehicle(self, data: bytes) -> None:
         """A datagram the vehicle sent: to the service's link after the telemetry delay (one period in lockstep),
         with a step's telemetry late, lost or repeated as Timing draws."""
         t = self.timing
+        if self._link_drops():
+            return
         delay = (self.dt if self.lockstep else t.telemetry_delay) + self._link_delay()
         copies = 1
         if self.sim.in_step and not self.lockstep:
@@ -172,6 +214,7 @@ class VirtualWorld:
                 copies = 2
         if t.field_lies > 0:
             data = self._lie(data)
+        self.counts["to_service"] += copies
         for _ in range(copies):
             self.clock.call_later(delay, lambda: self._to_service(data))
 
@@ -179,7 +222,7 @@ class VirtualWorld:
         """The datagram with each state field (STATE_FIELDS) replaced by NaN, inf or 1e30 with probability
         Timing.field_lies, re-framed with the vehicle's own header (system, component, sequence) and a good CRC:
         what a vehicle whose estimator lies sends, not a corrupt frame."""
-        from pymavlink.dialects.v20 import common as mavlink2
+        from gcs.dialect import dialect as mavlink2
 
         if self._liar is None:
             self._liar = mavlink2.MAVLink(None)
@@ -211,6 +254,9 @@ class VirtualWorld:
         """A datagram the service sent: to the vehicle after the setpoint delay (at once in lockstep), a
         setpoint late by a period as Timing draws."""
         t = self.timing
+        if self._link_drops():
+            return
+        self.counts["to_vehicle"] += 1
         if self.lockstep:
             delay = self._link_delay()
         else:
@@ -282,16 +328,16 @@ class VirtualFlight:
 def fly_virtual(controller: str, mission="circle", *, duration: float | None = None, timing: Timing | None = None,
                 params: dict | None = None, seed: int = 0, lockstep: bool = False, vehicle="rolling-spider",
                 rate: float = 200.0, land: bool = True, say=lambda m: None, ready_timeout: float = 120.0,
-                world_signing_key: bytes | None = None, **config) -> VirtualFlight:
+                world_signing_key: bytes | None = None, rx_filters=(), **config) -> VirtualFlight:
     """One mission from the ground and back (offboard.service.flight.fly_mission) in a new virtual world.
     config: more ServiceConfig fields (level, switch, controller_options, measurement_sync, signing_key, ...);
-    world_signing_key: the vehicle's MAVLink signing key (gcs.signing)."""
+    world_signing_key: the vehicle's MAVLink signing key (gcs.signing); rx_filters: VirtualWorld.service's."""
     world = VirtualWorld(vehicle=vehicle, timing=timing, params=params, seed=seed, rate=rate, lockstep=lockstep,
                          signing_key=world_signing_key)
     cfg = ServiceConfig(controller=controller, vehicle=vehicle, rate=rate, telemetry=config.pop("telemetry", False),
                         keep_log=config.pop("keep_log", True), **config)
     try:
-        svc = world.service(cfg)
+        svc = world.service(cfg, rx_filters=rx_filters)
         result = fly_mission(svc, mission, duration=duration, say=say, land=land, ready_timeout=ready_timeout)
     finally:
         world.close()

@@ -27,7 +27,7 @@ velocity. Contact with less thrust than weight for LAND_DETECT_TIME is "landed".
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -286,6 +286,7 @@ class SimVehicle:
         self.mission = mission
         self.offboard = SetpointStream()
         self.statustexts: deque = deque(maxlen=64)
+        self.failsafes: Counter = Counter()      # cause -> times the vehicle failed safe for it while armed
         self.t = 0.0
         self.steps = 0
         self.armed = False
@@ -934,6 +935,7 @@ class SimVehicle:
             self.say(WARNING, f"{cause}: mode AUTO.LOITER")
             return
         self.failsafe = cause
+        self.failsafes[cause] += 1
         self._failsafe_t = self.t
         if action == 3:
             self.say(CRITICAL, f"Failsafe: {cause}, returning")
