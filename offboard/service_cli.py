@@ -88,6 +88,12 @@ def _common(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--quiet", action="store_true", help="print only errors and the result")
 
 
+def mission_dir_option(ap: argparse.ArgumentParser) -> None:
+    ap.add_argument("--mission-dir", default=None, metavar="DIR",
+                    help="let zenoh's cmd/mission (the web page, a script) start the mission files in DIR; without "
+                         "it, only missions by name (a file given with --mission here is flown either way)")
+
+
 def signing_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--signing-key", default=None, metavar="FILE",
                     help="sign our MAVLink with the key in FILE and refuse the vehicle's unsigned or badly signed "
@@ -259,6 +265,7 @@ def offboard_main(argv) -> int:
                     help="after --mission, do not land: hover and serve zenoh commands until stopped, then land "
                          "(what `quadstation up` does; each vehicle of `up --vehicles N` runs this way)")
     signing_option(ap)
+    mission_dir_option(ap)
     _common(ap)
     args = ap.parse_args(argv)
     from offboard.service import ConfigError, OffboardService, ServiceConfig, ServiceError
@@ -279,7 +286,8 @@ def offboard_main(argv) -> int:
                             zenoh_listen=args.zenoh_listen, vehicle_timeout=args.vehicle_timeout,
                             ready_timeout=args.ready_timeout,
                             realtime_priority=args.realtime_priority, switch=args.switch,
-                            ground_compensator=args.ground_compensator, signing_key=signing_key(args))
+                            ground_compensator=args.ground_compensator, signing_key=signing_key(args),
+                            mission_dir=args.mission_dir)
         svc = OffboardService(cfg, on_event=_printer(args.quiet))
     except ConfigError as exc:
         print(f"quadstation offboard: {exc}", file=sys.stderr)

@@ -39,6 +39,7 @@ from offboard.service_cli import (
     _preflight,
     _printer,
     _say,
+    mission_dir_option,
     result_line,
     signing_key,
     signing_option,
@@ -81,6 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="UDP port the simulated vehicle sends to and the service listens on (default 14540; "
                          "vehicle i uses PORT + i - 1)")
     signing_option(ap)
+    mission_dir_option(ap)
     _common(ap)
     ap.set_defaults(zenoh_listen=None)
     return ap
@@ -202,7 +204,8 @@ def _start_service(args, name, endpoint, sim):
                         inner_loop=args.inner_loop, acceleration=args.acceleration, name=name,
                         zenoh_connect=args.zenoh_connect, zenoh_listen=endpoint,
                         realtime_priority=args.realtime_priority, switch=args.switch,
-                        ground_compensator=args.ground_compensator, signing_key=args.key)
+                        ground_compensator=args.ground_compensator, signing_key=args.key,
+                        mission_dir=args.mission_dir)
     svc = OffboardService(cfg, on_event=_printer(args.quiet))
     try:
         svc.start()
@@ -232,6 +235,8 @@ class _FleetMember:
                 "--switch", args.switch, "--ground-compensator", args.ground_compensator]
         if args.signing_key:
             argv += ["--signing-key", str(args.signing_key)]
+        if args.mission_dir:
+            argv += ["--mission-dir", str(args.mission_dir)]
         if args.mission and args.mission != "none":
             argv += ["--mission", args.mission, "--stay", "--wait-go"]
         if args.quiet:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -121,3 +122,39 @@ def test_the_handlers_answer_whatever_the_parser_lets_through(service, cases):
     params = v.settings.values()
     assert all(math.isfinite(x) for x in params.values()), {k: x for k, x in params.items() if not math.isfinite(x)}
     assert world.vehicle.offboard.rejected == 0
+
+
+def test_cmd_mission_starts_files_only_from_the_mission_dir_and_never_reads_another(tmp_path):
+    """Over zenoh a mission is a name; a file only inside the service's --mission-dir. A file elsewhere, or one
+    reached with ../ from the directory, is refused before it is opened: nothing of it shows in the reply (the
+    refusal used to name a JSON file's keys: issue 14's fuzz test found it)."""
+    from gcs.telemetry.schemas import MissionRequest
+    from offboard.references.registry import looks_like_file
+    from offboard.service.config import ConfigError, remote_mission
+
+    secret = tmp_path / "secret.json"
+    secret.write_text(json.dumps({"password": "hunter2", "token": "abc"}))
+    missions = tmp_path / "missions"
+    missions.mkdir()
+    (missions / "mine.json").write_text((Path(__file__).parents[1] / "offboard/references/missions/square.json")
+                                        .read_text())
+    world = VirtualWorld(seed=0)
+    try:
+        svc = world.service(ServiceConfig(controller="erlsm", telemetry=False))
+        handlers = command_handlers(svc)
+        for mission_dir, says in ((None, "not taken over zenoh"), (str(missions), "outside")):
+            svc.config.mission_dir = mission_dir
+            for name in (str(secret), "../secret.json", "/etc/passwd.json", "missions/../../secret.json"):
+                reply = handlers["mission"](MissionRequest(action="start", name=name))
+                assert not reply.ok and says in reply.message, (mission_dir, name, reply.message)
+                assert "password" not in reply.message and "hunter2" not in reply.message, reply.message
+        # by name, anything registered or shipped passes the gate (the service answers for it as before)
+        assert remote_mission("circle", None) == "circle" and remote_mission("square", None) == "square"
+        assert not looks_like_file("circle") and looks_like_file("a/b") and looks_like_file("x.json")
+        assert remote_mission("mine.json", missions) == str((missions / "mine.json").resolve())
+        with pytest.raises(ConfigError, match="outside"):
+            remote_mission(str(secret), missions)
+        with pytest.raises(ConfigError, match="not taken over zenoh"):
+            remote_mission("mine.json", None)
+    finally:
+        world.close()

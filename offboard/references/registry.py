@@ -75,7 +75,7 @@ def reference_class(name: str) -> type[Reference]:
         raise UnknownReference(f"reference {name!r}: module {module} has no class {cls}") from None
 
 
-def _looks_like_file(text: str) -> bool:
+def looks_like_file(text: str) -> bool:
     """A path, not a name: registered names have no suffix and no directory (a path with another suffix gets
     the loader's clear 'waypoint files are .json, .toml, .yaml or .yml' error rather than 'unknown
     reference')."""
@@ -99,7 +99,7 @@ def make_reference(name_or_file: str | Path, **kw) -> Reference:
     """Build a reference by registered name, shipped mission stem, or waypoint file path (.json / .toml /
     .yaml / .yml)."""
     text = str(name_or_file)
-    if isinstance(name_or_file, Path) or _looks_like_file(text):
+    if isinstance(name_or_file, Path) or looks_like_file(text):
         return load_mission_file(text, **kw)
     if text in REFERENCES:
         return reference_class(text)(**kw)

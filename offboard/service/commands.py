@@ -8,6 +8,7 @@ here (the CLI retries until the vehicle is ready; an operator clicks again).
 from __future__ import annotations
 
 from gcs.telemetry.schemas import CommandReply
+from offboard.service.config import ConfigError, remote_mission
 
 
 def _reply(result: tuple[bool, str], **data) -> CommandReply:
@@ -38,7 +39,11 @@ def command_handlers(svc) -> dict:
             return _reply(svc.pause_mission())
         if req.action == "resume":
             return _reply(svc.resume_mission())
-        return _reply(svc.start_mission(req.name))
+        try:
+            name = remote_mission(req.name, svc.config.mission_dir)
+        except ConfigError as exc:
+            return _reply((False, str(exc)))
+        return _reply(svc.start_mission(name))
 
     def controller(req):
         return _reply(svc.set_controller(req.name), controller=svc.controller_name)

@@ -90,6 +90,7 @@ class ServiceConfig:
                                            # compensators told the input the vehicle applied (docs/offboard-loop.md)
     realtime_priority: int | None = None   # SCHED_FIFO priority of the loop thread (gcs.realtime); None: off
     signing_key: bytes | None = field(default=None, repr=False)   # MAVLink 2 signing on the link (gcs.signing)
+    mission_dir: str | None = None         # the mission files zenoh's cmd/mission may start (None: names only)
 
     def validate(self) -> None:
         try:
@@ -134,6 +135,24 @@ class ServiceConfig:
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"{name} must be a positive number of seconds (got {v!r})")
+
+
+def remote_mission(name: str, mission_dir: str | Path | None) -> str:
+    """What zenoh's cmd/mission may start: a mission by name, or a file inside ``mission_dir`` (the service's
+    --mission-dir). Anything else is refused with ConfigError before a file is opened: without this a client
+    could make the service read any file it can, and the refusal named the file's keys (docs/security.md)."""
+    from offboard.references.registry import looks_like_file
+
+    if not looks_like_file(name):
+        return name
+    if mission_dir is None:
+        raise ConfigError(f"mission {name}: mission files are not taken over zenoh (start the service with "
+                          "--mission-dir DIR to allow the ones in DIR, or give a mission by name)")
+    root = Path(mission_dir).resolve()
+    path = (root / name).resolve()
+    if not path.is_relative_to(root):
+        raise ConfigError(f"mission {name}: outside the mission directory")
+    return str(path)
 
 
 def load_mission(name_or_file: str | Path | Reference) -> Reference:
