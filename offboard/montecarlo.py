@@ -2,6 +2,7 @@
 
     run_montecarlo(["erlsm", "hpc-erlsm"], 200, reference="circle", duration=20, seed=1) -> MonteCarloResult
     quadstation montecarlo --stacks erlsm,hpc-erlsm --n 200 --duration 20 --seed 1 [--json PATH]
+    quadstation montecarlo ... --chunk 100 --scheduler tcp://HOST:8786    # over a Dask cluster (docs/montecarlo.md)
 
 Each of the n vehicles gets (Variations, all uniform; defaults in brackets):
   - truth mass and inertias (one factor for ix, iy, iz) multiplied by factors in 1 +- [0.30];
@@ -30,7 +31,11 @@ import os
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
+from functools import partial
+from typing import Any
 
 import numpy as np
 
@@ -41,6 +46,8 @@ from sim_bridge.batch import BatchResult, simulate_batch
 from sim_bridge.perturbations import Gusts, parse_perturbation
 
 DEFAULT_CHUNK = 2048   # vehicles per simulate_batch call (the noise streams are seeded per chunk)
+SCHEDULER_TIMEOUT_S = 10.0   # to reach a Dask scheduler (distributed's own default is 30 s)
+DASK_MISSING = "--scheduler needs the dask extra: pip install 'quadstation[dask]'"
 
 
 @dataclass(frozen=True)
@@ -219,7 +226,7 @@ def check_stacks(stacks) -> list[str]:
 
 
 def _fly_chunk(task: tuple) -> BatchResult:
-    """One simulate_batch call (top level so that a process pool can run it)."""
+    """One simulate_batch call (top level so that a process pool or a Dask worker can run it)."""
     stack, vehicle, reference, duration, draws, vary, perturbations, seed, chunk, threads = task
     ctrl = make_controller(stack, vehicle)
     # a variation switched off leaves the perturbations' own Gusts / SensorNoise / MeasurementDelay alone
@@ -230,16 +237,95 @@ def _fly_chunk(task: tuple) -> BatchResult:
                           seed=np.random.SeedSequence([seed, chunk]), threads=threads)
 
 
+@dataclass(frozen=True)
+class _Runner:
+    """Where the chunks fly off this process: submit(fn, task) -> future, and as_completed(futures)."""
+
+    submit: Callable[..., Any]
+    as_completed: Callable[[list], Iterator]
+
+
+def _dask_client(scheduler) -> tuple[Any, bool]:
+    """A distributed.Client for `scheduler` (an address or a Client) and whether this run opened it."""
+    try:
+        import distributed
+        from distributed.comm import parse_address
+        from distributed.comm.addressing import parse_host_port
+    except ImportError as exc:
+        raise ImportError(DASK_MISSING) from exc
+    if isinstance(scheduler, distributed.Client):
+        return scheduler, False
+    address = str(scheduler)
+    try:    # a bad address fails here at once, not in Client() (which then hangs in its __del__)
+        scheme, loc = parse_address(address)
+        if scheme in ("tcp", "tls"):
+            parse_host_port(loc)
+    except ValueError as exc:
+        raise ValueError(f"not a Dask scheduler address {address!r} (e.g. tcp://HOST:8786): {exc}") from None
+    try:
+        return distributed.Client(address, timeout=SCHEDULER_TIMEOUT_S, set_as_default=False), True
+    except OSError as exc:   # distributed's connect timeout is an OSError
+        raise ConnectionError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+
+
+@contextmanager
+def _chunk_runner(workers: int, scheduler) -> Iterator[_Runner | None]:
+    """None: fly the chunks in this process; else a process pool (workers) or a Dask cluster (scheduler)."""
+    if scheduler is not None:
+        import distributed
+
+        client, opened = _dask_client(scheduler)
+        try:   # pure=False: a chunk's key must not depend on hashing its arguments; the loop: this client's,
+               # not a default one (set_as_default=False keeps the run from changing the caller's default)
+            yield _Runner(partial(client.submit, pure=False), partial(distributed.as_completed, loop=client.loop))
+        finally:
+            if opened:
+                client.close()
+    elif workers != 1:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        nw = (os.cpu_count() or 1) if workers <= 0 else workers
+        with cf.ProcessPoolExecutor(max_workers=nw, mp_context=mp.get_context("spawn")) as pool:
+            yield _Runner(pool.submit, cf.as_completed)
+    else:
+        yield None
+
+
+def _fly_chunks(tasks: list[tuple], runner: _Runner | None, done: Callable[[int], None]) -> list[BatchResult]:
+    """The chunks' results in chunk order; done(vehicles) after each chunk, in the order they finish."""
+    if runner is None:
+        parts = []
+        for t in tasks:
+            parts.append(_fly_chunk(t))
+            done(len(parts[-1].diverged))
+        return parts
+    futures = [runner.submit(_fly_chunk, t) for t in tasks]
+    order = {f: j for j, f in enumerate(futures)}
+    parts: list[BatchResult | None] = [None] * len(tasks)
+    for f in runner.as_completed(futures):
+        parts[order[f]] = part = f.result()   # one fetch per chunk; a chunk's error raises here
+        done(len(part.diverged))
+    return parts
+
+
 def run_montecarlo(stacks: list[str], n: int, *, reference="circle", duration: float | None = None, seed: int = 0,
                    variations: Variations | None = None, perturbations=(), vehicle: Vehicle | None = None,
-                   chunk: int = DEFAULT_CHUNK, workers: int = 1, progress=None) -> MonteCarloResult:
+                   chunk: int = DEFAULT_CHUNK, workers: int = 1, scheduler=None, progress=None,
+                   on_chunk: Callable[[str, int, int], None] | None = None) -> MonteCarloResult:
     """Fly every stack over the same n seeded variations (see the module docstring).
 
     perturbations: perturbation objects or words ("sine", "cos", ...) added to every vehicle. While a
     variation is on, its per-vehicle draws replace the level of a Gusts / SensorNoise / MeasurementDelay
     given here (set that variation to 0 to fly the given one).
     chunk: vehicles per batch; workers: processes (1 = this one; the plant then uses numba's threads).
+    scheduler: a Dask scheduler address ("tcp://HOST:8786", connected for the run and closed after) or a
+    distributed.Client: the chunks fly on its workers, one plant thread each (the dask extra). The numbers
+    are the same wherever a chunk flies: its noise is seeded by (seed, chunk).
+    progress(stack, StackStats) after each stack; on_chunk(stack, vehicles done, n) after each chunk.
     """
+    if scheduler is not None and workers != 1:
+        raise ValueError("give workers or a scheduler, not both (the scheduler's workers fly the chunks)")
     names = check_stacks(stacks)
     n = int(n)
     if n < 1:
@@ -262,26 +348,22 @@ def run_montecarlo(stacks: list[str], n: int, *, reference="circle", duration: f
                            draws=draws)
     bounds = [(lo, min(n, lo + chunk)) for lo in range(0, n, chunk)]
     t_all = time.perf_counter()
-    pool = None
-    if workers != 1:
-        import concurrent.futures as cf
-        import multiprocessing as mp
-
-        nw = (os.cpu_count() or 1) if workers <= 0 else workers
-        pool = cf.ProcessPoolExecutor(max_workers=nw, mp_context=mp.get_context("spawn"))
-    try:
+    with _chunk_runner(workers, scheduler) as runner:
         for name in names:
             t0 = time.perf_counter()
             tasks = [(name, base, ref, duration, draws.slice(lo, hi), variations, perts, seed, j,
-                      1 if pool else None)
+                      1 if runner else None)
                      for j, (lo, hi) in enumerate(bounds)]
-            parts = list(pool.map(_fly_chunk, tasks)) if pool else [_fly_chunk(t) for t in tasks]
-            out.results[name] = _merge(name, parts, time.perf_counter() - t0)
+            flown = [0]
+
+            def done(k: int, name=name, flown=flown) -> None:
+                flown[0] += k
+                if on_chunk:
+                    on_chunk(name, flown[0], n)
+
+            out.results[name] = _merge(name, _fly_chunks(tasks, runner, done), time.perf_counter() - t0)
             if progress:
                 progress(name, out.results[name])
-    finally:
-        if pool:
-            pool.shutdown()
     out.wall_s = time.perf_counter() - t_all
     return out
 
@@ -294,6 +376,34 @@ def _merge(name: str, parts: list[BatchResult], wall: float) -> StackStats:
     return StackStats(stack=name, rms=rms, rms_position=np.sqrt(np.sum(rms[:, 3:6] ** 2, axis=1)),
                       diverged=cat("diverged"), causes=[str(c) for c in cat("causes")],
                       diverged_at=cat("diverged_at"), saturation=cat("saturation"), wall_s=wall)
+
+
+@contextmanager
+def _progress_bar(stacks: list[str], n: int, *, enabled: bool):
+    """(progress, on_chunk) for run_montecarlo: a rich bar per stack on stderr, advanced as chunks finish
+    (wherever they fly), and a line per stack when it is done."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    if not enabled:
+        def line(name, stats):
+            console.print(f"  {name}: {len(stats.diverged)} flights in {stats.wall_s:.1f} s", highlight=False)
+
+        yield line, None
+        return
+    with Progress(TextColumn("  {task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("vehicles"),
+                  TimeElapsedColumn(), console=console) as bar:
+        tasks = {name: bar.add_task(name, total=n) for name in stacks}
+
+        def on_chunk(name, done, total):
+            bar.update(tasks[name], completed=done)
+
+        def progress(name, stats):
+            bar.update(tasks[name], completed=len(stats.diverged),
+                       description=f"{name}: {stats.wall_s:.1f} s")
+
+        yield progress, on_chunk
 
 
 # --- command line ----------------------------------------------------------------------------------
@@ -329,6 +439,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=1,
                     help="processes (0 = one per CPU; default %(default)s: this process, threaded plant)")
     ap.add_argument("--chunk", type=int, default=DEFAULT_CHUNK, help="vehicles per batch (%(default)s)")
+    ap.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                    help="a Dask scheduler (tcp://HOST:8786): its workers fly the chunks (pip install "
+                         "'quadstation[dask]'; give --chunk so that there are more chunks than workers)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     ap.add_argument("--json", metavar="PATH", help="write the result (summary and per-vehicle values) as JSON")
     return ap
 
@@ -355,13 +469,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     del perts  # validated; run_montecarlo parses the words again and keeps them for the report
-
-    def progress(name, stats):
-        print(f"  {name}: {len(stats.diverged)} flights in {stats.wall_s:.1f} s", file=sys.stderr)
-
-    res = run_montecarlo(stacks, args.n, reference=ref, duration=args.duration, seed=args.seed,
-                         variations=variations, perturbations=args.perturbation, vehicle=vehicle,
-                         chunk=args.chunk, workers=args.workers, progress=progress)
+    with _progress_bar(stacks, args.n, enabled=not args.no_progress) as (progress, on_chunk):
+        try:
+            res = run_montecarlo(stacks, args.n, reference=ref, duration=args.duration, seed=args.seed,
+                                 variations=variations, perturbations=args.perturbation, vehicle=vehicle,
+                                 chunk=args.chunk, workers=args.workers, scheduler=args.scheduler,
+                                 progress=progress, on_chunk=on_chunk)
+        except (ImportError, ValueError, ConnectionError) as exc:
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 2
     print(res.table())
     if args.json:
         with open(args.json, "w") as fh:
