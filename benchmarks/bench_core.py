@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from common import ROOT, machine_line  # noqa: E402  (puts the project on sys.path)
+from common import ROOT, machine, machine_line  # noqa: E402  (puts the project on sys.path)
 
 from offboard.controllers.registry import available, make_controller  # noqa: E402
 from offboard.montecarlo import Variations, run_montecarlo  # noqa: E402
@@ -45,7 +45,7 @@ TARGETS = {"controller_step_us_median": 50.0, "sim_realtime_factor": 100.0, "bat
 
 def machine_facts() -> dict:
     """common.machine() and numba's threads and threading layer."""
-    facts = machine_facts()
+    facts = machine()
     facts["numba_threads"], facts["numba_threading_layer"] = numba.get_num_threads(), _threading_layer()
     return facts
 
@@ -222,7 +222,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", default=None, help="comma-separated process counts to try (default 1,2)")
     args = ap.parse_args(argv)
     q = args.quick
-    facts = machine_facts()
+    facts = machine()
     print(machine_line(facts), flush=True)
 
     steps = bench_controller_steps(1000 if q else 5000, 200 if q else 500, 1 if q else 3)
