@@ -222,7 +222,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", default=None, help="comma-separated process counts to try (default 1,2)")
     args = ap.parse_args(argv)
     q = args.quick
-    facts = machine()
+    facts = machine_facts()
     print(machine_line(facts), flush=True)
 
     steps = bench_controller_steps(1000 if q else 5000, 200 if q else 500, 1 if q else 3)

@@ -292,3 +292,58 @@ def test_a_recorded_flight_reports_the_rms_the_service_computed(tmp_path):
     assert state >= out["loop"]["lockstep_periods"] and kinds[(1, "HEARTBEAT")] >= 1 and kinds[(245, "HEARTBEAT")] >= 1
     stamps = [t for t, _ in tlog]
     assert stamps[0] <= stamps[-1] and abs(stamps[-1] - time.time()) < 120.0
+
+
+def _record_direct(path: Path, samples: list[tuple[str, bytes, int]], **kw) -> McapRecorder:
+    """McapRecorder fed `samples` through add() (nothing arrives over zenoh), closed once all are written."""
+    session = open_session("peer")
+    try:
+        rec = McapRecorder(session, path, key_expr="test/nothing/**", **kw)
+        for key, data, log_ns in samples:
+            assert rec.add(key, data, log_ns)
+        assert _wait(lambda: rec.recorded == len(samples), 30.0)
+        rec.close()
+        held = rec._writer._Writer__chunk_indices          # what the writer held for the summary, the last chunk's too
+        rec.held_chunks, rec.held_type, rec.held_bytes = len(held), type(held), getattr(held, "nbytes", None)
+    finally:
+        session.close()
+    return rec
+
+
+def test_the_recorder_keeps_each_chunks_index_as_its_summary_bytes_only(tmp_path):
+    """The writer holds each finished chunk's ChunkIndex for the summary it writes at close. The mcap library's
+    own list keeps a Python object per chunk (~0.8 kB traced, the soak's recorder growth, benchmarks/README.md);
+    the recorder keeps only the record's bytes (PackedRecords): no ChunkIndex object outlives its chunk, the bytes
+    held per chunk are exactly its record's, and the file is byte for byte the one the library's own list gives,
+    with its summary, chunk and message indexes, and every sample."""
+    import gc
+
+    from mcap.records import ChunkIndex
+
+    from gcs.telemetry.recorder import PackedRecords
+
+    samples = []
+    for k in range(3000):
+        t, ns = 10.0 + k * 0.005, 1_700_000_000_000_000_000 + k * 5_000_000
+        samples.append(("quad/m1/state", encode(StateMsg(t=t, X=[0.0, 0.0, 0.1, 1.0, 2.0, -1.0], Xdot=[0.0] * 6)), ns))
+        samples.append(("quad/m1/errors", encode(ErrorsMsg(t=t, E=[1e-3 * k] * 6)), ns))
+        if k % 4 == 0:
+            samples.append(("quad/m1/loop", encode(LoopMsg(t=t, period=0.005, missed=k // 100)), ns))
+    packed = _record_direct(tmp_path / "packed.mcap", samples, chunk_size=16 * 1024)
+    assert packed.held_type is PackedRecords
+    assert not [o for o in gc.get_objects() if isinstance(o, ChunkIndex)]
+    stock = _record_direct(tmp_path / "stock.mcap", samples, chunk_size=16 * 1024, compact_index=False)
+    assert stock.held_type is list and stock.held_chunks == packed.held_chunks
+    assert (tmp_path / "packed.mcap").read_bytes() == (tmp_path / "stock.mcap").read_bytes()
+    with (tmp_path / "packed.mcap").open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        chunks = summary.chunk_indexes
+        assert len(chunks) == packed.held_chunks > 50                   # 16 kB chunks: many of them
+        # a ChunkIndex record: opcode and length (9), 4 times/offsets/lengths (32), the offsets map's length (4)
+        # and 10 bytes per channel, the message index length (8), "zstd" (4 + 4), the two sizes (16)
+        assert packed.held_bytes == sum(9 + 32 + 4 + 10 * len(c.message_index_offsets) + 8 + 8 + 16 for c in chunks)
+        assert all(len(c.message_index_offsets) == 3 for c in chunks[:-1])    # each chunk's MessageIndex records
+        assert summary.statistics.message_count == len(samples) and summary.statistics.chunk_count == len(chunks)
+        got = [(ch.topic, m.data, m.log_time) for _s, ch, m in reader.iter_messages(log_time_order=True)]
+    assert sorted(got) == sorted(samples)

@@ -106,11 +106,67 @@ def schema_and_t(data: bytes) -> tuple[str, object]:
     return (schema if isinstance(schema, str) else ""), obj.get("t")
 
 
+class PackedRecords:
+    """Where the mcap Writer keeps the ChunkIndex of every chunk written, for the summary it writes at finish():
+    each record serialized the moment the writer appends it (complete by then: the chunk and its MessageIndex
+    records are on disk) into one bytearray, exactly the bytes finish() would write for it. The writer's own
+    list keeps a ChunkIndex object per chunk (a dataclass, its __dict__, a dict of channel -> offset and the int
+    objects: 824 B traced per chunk with 6 channels, ~1.2 kB of RSS with malloc's overhead, i.e. 0.15-0.2 MiB a
+    minute at one vehicle's full rate, 2.5 chunks/s), where the record is 9 + 76 + 10 per channel bytes: 145 B
+    with 6 channels, 21 kB a minute. That remainder is inherent: the summary needs one ChunkIndex per chunk.
+    """
+
+    __slots__ = ("_buf", "_n")
+
+    def __init__(self):
+        self._buf = bytearray()
+        self._n = 0
+
+    def append(self, record) -> None:
+        from mcap.data_stream import RecordBuilder
+
+        builder = RecordBuilder()
+        record.write(builder)
+        self._buf += builder.end()
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    @property
+    def nbytes(self) -> int:
+        return len(self._buf)
+
+    def __iter__(self):
+        yield _RawRecords(self._buf)          # finish() calls .write(summary_builder) on what it iterates
+
+
+class _RawRecords:
+    __slots__ = ("data",)
+
+    def __init__(self, data: bytearray):
+        self.data = data
+
+    def write(self, builder) -> None:
+        builder.write(memoryview(self.data))
+
+
+def _pack_chunk_indexes(writer) -> bool:
+    """Swap the mcap Writer's list of ChunkIndex objects for PackedRecords (True), if this version of the
+    library keeps them where 1.6 does (a private attribute, still empty); else leave it as it is (False: the
+    file is the same, only the memory differs; tests/test_recorder.py notices)."""
+    name = "_Writer__chunk_indices"
+    if isinstance(getattr(writer, name, None), list) and not getattr(writer, name):
+        setattr(writer, name, PackedRecords())
+        return True
+    return False
+
+
 class McapRecorder:
     """Records every sample under `key_expr` to `path` until close(); counts per key in `counts`."""
 
     def __init__(self, session: zenoh.Session, path: str | Path, *, key_expr: str = "quad/**",
-                 with_display: bool = False, chunk_size: int = CHUNK_BYTES):
+                 with_display: bool = False, chunk_size: int = CHUNK_BYTES, compact_index: bool = True):
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -124,6 +180,8 @@ class McapRecorder:
         self.tlogs: dict[str, TlogWriter] = {}   # vehicle -> its .tlog (raw MAVLink traffic)
         self._file = self.path.open("wb")
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        if compact_index:
+            _pack_chunk_indexes(self._writer)
         self._writer.start(profile="", library=LIBRARY)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
