@@ -98,6 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="MAVLink 2 signing on every link with the key in FILE (32 bytes, 64 hex digits, or a "
                          "passphrase as MAVProxy's `signing key`): sign what the vehicle sends, refuse what is "
                          "unsigned, badly signed or replayed (counted; a STATUSTEXT at most once a second)")
+    ap.add_argument("--signing-setup", action="store_true",
+                    help="take SETUP_SIGNING (MAVProxy's `signing setup PASSPHRASE`): a vehicle without a key takes "
+                         "the first one it is sent, unsigned (whoever reaches the link first); with a key, only a "
+                         "SETUP_SIGNING signed with it (rotation; an all-zero key removes it); never while armed; "
+                         "kept in memory until the sim stops")
     ap.add_argument("--quiet", action="store_true", help="print nothing but errors")
     return ap
 
@@ -125,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
                        api_local_port=args.api_local_port or 0, tcp_port=args.tcp, bind=args.bind,
                        lockstep=args.lockstep, home=args.home, rate=args.rate, physics_rate=args.physics_rate,
                        seed=args.seed, speed=args.speed, params=dict(args.param),
-                       realtime_priority=args.realtime_priority, signing_key=signing_key)
+                       realtime_priority=args.realtime_priority, signing_key=signing_key,
+                       signing_setup=args.signing_setup)
     try:
         config.validate()
         server = SimServer(config)

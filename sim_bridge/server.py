@@ -31,6 +31,7 @@ import math
 import select
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -86,6 +87,7 @@ class SimConfig:
     params: dict = field(default_factory=dict)   # initial parameter values by MAVLink name
     realtime_priority: int | None = None  # SCHED_FIFO priority of each vehicle's thread (gcs.realtime)
     signing_key: bytes | None = field(default=None, repr=False)   # MAVLink 2 signing on every link (gcs.signing)
+    signing_setup: bool = False           # take SETUP_SIGNING: a first one unsigned, then only signed with the key
 
     def validate(self) -> None:
         problems = []
@@ -178,6 +180,8 @@ class VehicleRuntime:
         self.messages_handled = 0
         self.errors = 0
         self._signing_reported = (0, -1e9)     # (refusals, time) of the last STATUSTEXT about signing
+        self.signing_key = config.signing_key  # this vehicle's: SETUP_SIGNING changes it, not the fleet's config
+        self.signing_setups: Counter = Counter()   # SETUP_SIGNING messages by what became of them
         self.t_start = clock()
         self._stop = threading.Event()
         self.thread: threading.Thread | None = None
@@ -242,6 +246,7 @@ class VehicleRuntime:
             "setpoints_ignored": v.offboard.ignored, "commands": dict(self.commands.counts),
             "links": {lk.name: lk.counters.as_dict() for lk in self.links},
             "ports": {lk.name: lk.endpoint.local_port for lk in self.links}, "crashes": v.crashes,
+            "signing": self.signing_key is not None, "signing_setups": dict(self.signing_setups),
         }
 
     # --- handling ----------------------------------------------------------------------------------------------
@@ -270,6 +275,9 @@ class VehicleRuntime:
             return
         if kind in SETPOINT_MESSAGES:
             self._setpoint(msg, kind)
+            return
+        if kind == "SETUP_SIGNING":
+            self._setup_signing(msg)
             return
         if self.commands.handle(msg, link):
             return
@@ -409,8 +417,51 @@ class VehicleRuntime:
         except Exception as exc:
             self.errors += 1
             self.vehicle.say(3, f"service error: {exc}"[:100])
-        if self.config.signing_key is not None:
+        if self.signing_key is not None:
             self._report_signing(now)
+
+    def _setup_signing(self, msg) -> None:
+        """SETUP_SIGNING (MAVProxy's `signing setup` / `signing remove`, mavutil's setup_signing_send): with
+        --signing-setup a vehicle without a key takes the first one it is sent, unsigned (trust on first use:
+        whoever reaches the link first sets the key); once it has a key, only a frame signed with that key gets
+        here (the links' verifiers refuse the rest), so only the key's holder can rotate it, or remove it with
+        an all-zero key. Never while armed: a new key would cut off the link that flies the vehicle. The key is
+        kept in memory, on every link of this vehicle, until the sim stops. Target system 0 (a ground station
+        that has not heard a HEARTBEAT yet) sets every vehicle that hears it."""
+        if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
+            self.signing_setups["wrong target"] += 1
+            return
+        if not self.config.signing_setup:
+            self.signing_setups["setup off"] += 1
+            self.vehicle.say(4, "Signing: SETUP_SIGNING ignored (setup off)")
+            return
+        if self.vehicle.armed:
+            self.signing_setups["armed"] += 1
+            self.vehicle.say(4, "Signing: no key change while armed")
+            return
+        key = bytes(msg.secret_key)
+        if len(key) != 32:
+            self.signing_setups["malformed"] += 1
+            return
+        if not any(key):
+            if self.signing_key is None:
+                return
+            self.signing_setups["removed"] += 1
+            for link in self.links:
+                link.set_signing_key(None)
+            self.signing_key = None
+            self.vehicle.say(4, "Signing: off (key removed)")
+            return
+        if key == self.signing_key:      # the same key again (a ground station repeating itself): keep its streams
+            self.signing_setups["unchanged"] += 1
+            return
+        outcome = "set" if self.signing_key is None else "rotated"
+        self.signing_setups[outcome] += 1
+        for link in self.links:
+            link.set_signing_key(key, initial_timestamp=msg.initial_timestamp)
+        self.signing_key = key
+        self._signing_reported = (sum(link.counters.signing_refused for link in self.links), -1e9)
+        self.vehicle.say(4, f"Signing: key {outcome}, unsigned refused")   # signed with the new key
 
     def _report_signing(self, now: float) -> None:
         refused = sum(link.counters.signing_refused for link in self.links)
@@ -619,5 +670,7 @@ class SimServer:
         mode = "lockstep (time advances one period per setpoint)" if self.config.lockstep else (
             "real time" if self.config.speed == 1.0 else f"{self.config.speed:g}x real time")
         signing = ", MAVLink signing on (unsigned messages refused)" if self.config.signing_key is not None else ""
+        if self.config.signing_setup:
+            signing += ", SETUP_SIGNING taken (unsigned only while a vehicle has no key)"
         lines.append(f"{self.config.rate:g} Hz control, {self.config.physics_rate:g} Hz physics, {mode}{signing}")
         return "\n".join(lines)

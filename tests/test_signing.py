@@ -8,6 +8,7 @@ from __future__ import annotations
 import hashlib
 import os
 import subprocess
+import threading
 import time
 
 import pytest
@@ -163,6 +164,88 @@ def test_a_signed_virtual_flight_flies_and_an_unsigned_service_does_not():
         world.close()
 
 
+# --- SETUP_SIGNING (quadstation sim --signing-setup) ---------------------------------------------------------------
+def _setup_frame(mav: M.MAVLink, key: bytes, target=(1, 1), stamp: int | None = None) -> bytes:
+    stamp = timestamp_now() if stamp is None else stamp
+    return M.MAVLink_setup_signing_message(target[0], target[1], list(key), stamp).pack(mav)
+
+
+def _arms(clock, sim, out, mav) -> bool:
+    """Whether an arm command from `mav` is acked (and then disarm it again)."""
+    out.clear()
+    sim.deliver("api", _arm(mav))
+    clock.sleep(0.2)
+    acks, _, _ = _acks_and_texts(out)
+    taken = [a.command for a in acks] == [M.MAV_CMD_COMPONENT_ARM_DISARM] and sim.vehicle.armed
+    if sim.vehicle.armed:
+        sim.deliver("api", M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0,
+                                                          0).pack(mav))
+        clock.sleep(0.2)
+        assert not sim.vehicle.armed
+    return taken
+
+
+def test_setup_signing_takes_a_first_key_then_only_its_holders_rotation_or_removal():
+    clock, out = VirtualClock(), []
+    sim = VirtualVehicle(clock, SimConfig(gcs_port=None, api_port=None, signing_setup=True), {"api": out.append})
+    rt = sim.runtime
+    clock.sleep(0.5)
+    plain, keyed, other = _client(None), _client(KEY), _client(OTHER)
+    sim.deliver("api", _setup_frame(plain, KEY, target=(2, 1)))         # another vehicle's: not ours
+    sim.deliver("api", _setup_frame(plain, KEY, target=(1, 0)))         # MAVProxy's target component 0: ours
+    clock.sleep(0.2)
+    assert rt.signing_key == KEY and rt.signing_setups == {"set": 1}
+    assert sim.link("api").counters.wrong_target == 1
+    _, texts, _ = _acks_and_texts(out, Verifier(KEY))         # only what is signed with the new key
+    assert "Signing: key set, unsigned refused" in texts
+    out.clear()
+    clock.sleep(0.3)
+    check = Verifier(KEY)
+    _, _, unsigned = _acks_and_texts(out, check)
+    assert unsigned == 0 and check.accepted > 50                       # everything it sends is signed now
+    assert not _arms(clock, sim, out, plain) and not _arms(clock, sim, out, other)
+    assert _arms(clock, sim, out, keyed)
+    # a second key, unsigned or signed with another key, is refused by the link before it is read
+    sim.deliver("api", _setup_frame(plain, OTHER))
+    sim.deliver("api", _setup_frame(other, OTHER))
+    clock.sleep(0.2)
+    assert rt.signing_key == KEY and sim.link("api").counters.unsigned >= 2
+    # the key's holder rotates it: KEY's commands are refused from then on, OTHER's taken
+    sim.deliver("api", _setup_frame(keyed, OTHER))
+    clock.sleep(0.2)
+    assert rt.signing_key == OTHER and rt.signing_setups["rotated"] == 1
+    assert not _arms(clock, sim, out, keyed) and _arms(clock, sim, out, other)
+    # never while armed
+    sim.deliver("api", _arm(other))
+    clock.sleep(0.2)
+    sim.deliver("api", _setup_frame(other, KEY))
+    clock.sleep(0.2)
+    assert sim.vehicle.armed and rt.signing_key == OTHER and rt.signing_setups["armed"] == 1
+    sim.deliver("api", M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0,
+                                                      0).pack(other))
+    clock.sleep(0.2)
+    # an all-zero key from the holder (MAVProxy's `signing remove`) turns signing off
+    sim.deliver("api", _setup_frame(other, bytes(32), stamp=0))
+    clock.sleep(0.2)
+    assert rt.signing_key is None and rt.signing_setups["removed"] == 1
+    assert _arms(clock, sim, out, plain)
+    assert rt.stats()["signing"] is False and rt.stats()["signing_setups"]["set"] == 1
+    sim.close()
+
+
+def test_setup_signing_is_ignored_without_signing_setup():
+    clock, out = VirtualClock(), []
+    sim = VirtualVehicle(clock, SimConfig(gcs_port=None, api_port=None), {"api": out.append})
+    clock.sleep(0.5)
+    sim.deliver("api", _setup_frame(_client(None), KEY))
+    clock.sleep(0.2)
+    _, texts, _ = _acks_and_texts(out)
+    assert sim.runtime.signing_key is None and sim.runtime.signing_setups == {"setup off": 1}
+    assert "Signing: SETUP_SIGNING ignored (setup off)" in texts
+    assert _arms(clock, sim, out, _client(None))
+    sim.close()
+
+
 # --- MAVProxy's signing against `quadstation sim --signing-key` (real UDP on loopback) ------------------------------
 def _mavproxy(port: int, passphrase: str, workdir) -> subprocess.Popen:
     cmds = [f"signing key {passphrase}", "repeat add 4 arm throttle"]
@@ -203,3 +286,56 @@ def test_mavproxy_signs_and_reads_the_signing_sim(tmp_path, passphrase, arms):
         assert "ARMED" in text, text[-2000:]                       # MAVProxy read the sim's signed HEARTBEATs
     else:
         assert "Signing: refused" in " ".join(t for _t, t in listener.statustexts), listener.statustexts
+
+
+def test_mavproxys_signing_setup_keys_the_sim_and_then_unsigned_commands_are_refused(tmp_path):
+    """`signing setup PASSPHRASE`, typed at MAVProxy's prompt once it has found the vehicle, sends SETUP_SIGNING
+    unsigned to a sim without a key (--signing-setup), then signs with it: its arm is taken and it reads the sim's
+    signed STATUSTEXTs and HEARTBEATs; an unsigned disarm sent to the sim afterwards is refused, counted and said."""
+    gcs, api, api_local = free_port(), free_port(), free_port()
+    listener = HeartbeatListener(api)
+    sim = SimProcess(["--gcs-port", str(gcs), "--api-port", str(api), "--gcs-local-port", "0",
+                      "--api-local-port", str(api_local), "--signing-setup"], tmp_path, 60.0)
+    proc, lines = None, []
+
+    def typed(line: str) -> None:
+        proc.stdin.write(line.encode() + b"\n")
+        proc.stdin.flush()
+
+    def wait_for(text: str, timeout: float) -> bool:
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            if any(text in line for line in list(lines)):
+                return True
+            time.sleep(0.1)
+        return False
+
+    try:
+        assert listener.wait_first(15.0), sim.log()
+        proc = subprocess.Popen([str(venv_script("mavproxy.py")), f"--master=udpin:127.0.0.1:{gcs}", "--no-state"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.PIPE,
+                                cwd=tmp_path, env=dict(os.environ, HOME=str(tmp_path)))
+        threading.Thread(target=lambda: lines.extend(raw.decode(errors="replace") for raw in proc.stdout),
+                         daemon=True).start()
+        assert wait_for("Detected vehicle 1:1", 15.0), "".join(lines)
+        typed("signing setup quadstation-signing")                   # udpin: it can send once it has heard us
+        assert wait_for("AP: Signing: key set, unsigned refused", 10.0), "".join(lines)   # read, signed
+        typed("arm throttle")
+        assert wait_for("ARMED", 10.0), ("".join(lines), sim.log())
+        unsigned = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        disarm = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 21196, 0, 0, 0, 0, 0)
+        n_before = len(listener.heartbeats)
+        for _ in range(10):
+            listener.sock.sendto(disarm.pack(unsigned), ("127.0.0.1", api_local))
+            time.sleep(0.1)
+        time.sleep(1.5)
+        beats = listener.heartbeats[n_before:]
+        assert beats and all(b & M.MAV_MODE_FLAG_SAFETY_ARMED for _t, b, _c in beats), listener.statustexts
+        said = " ".join(t for _t, t in listener.statustexts)
+        assert "Signing: refused 10 msgs (unsigned 10)" in said, said   # at most once a second: 1, then 10
+    finally:
+        if proc is not None:
+            terminate(proc, 10.0)
+        listener.close()
+        sim.stop()
+    assert "quadstation-signing" not in sim.log()

@@ -118,6 +118,23 @@ class FrameCodec:
             if self.verifier is None:
                 self.verifier = Verifier(signing_key)
 
+    def set_signing_key(self, key: bytes | None, *, initial_timestamp: int = 0,
+                        verifier: Verifier | None = None) -> None:
+        """Sign with `key` from now on and take only what it signs (SETUP_SIGNING); None turns signing off.
+        The timestamps sent and the newest one accepted start at no less than initial_timestamp (the spec's
+        rule: the key comes with the sender's timestamp, which ours must not run behind)."""
+        s = self.mav.signing
+        if key is None:
+            s.secret_key, s.sign_outgoing = None, False
+            self.verifier = None
+            return
+        sign_outgoing(self.mav, key, link_id=s.link_id)
+        s.timestamp = max(s.timestamp, int(initial_timestamp))
+        if verifier is None:
+            verifier = Verifier(key)
+            verifier.newest = max(verifier.newest, int(initial_timestamp))
+        self.verifier = verifier
+
     def encode(self, msg: mavlink2.MAVLink_message) -> bytes:
         if self.verifier is not None:
             keep_timestamp_current(self.mav)
@@ -411,6 +428,12 @@ class Link:
 
     def sockets(self) -> list:
         return self.endpoint.sockets()
+
+    def set_signing_key(self, key: bytes | None, *, initial_timestamp: int = 0) -> None:
+        """A new key (or None: signing off) for this link, its TCP clients' parsers too (one verifier)."""
+        self.codec.set_signing_key(key, initial_timestamp=initial_timestamp)
+        for codec in self._stream_codecs.values():
+            codec.verifier = self.codec.verifier
 
     def send(self, msg) -> bool:
         buf = self.codec.encode(msg)
