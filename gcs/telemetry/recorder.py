@@ -37,6 +37,7 @@ from pathlib import Path
 import orjson
 import zenoh
 
+from gcs.heap import TRIM_PERIOD_S, PeriodicTrim
 from gcs.telemetry.schemas import SCHEMAS, TLOG, Payload, parse_key
 from gcs.tlog import TlogWriter
 
@@ -166,7 +167,10 @@ class McapRecorder:
     """Records every sample under `key_expr` to `path` until close(); counts per key in `counts`."""
 
     def __init__(self, session: zenoh.Session, path: str | Path, *, key_expr: str = "quad/**",
-                 with_display: bool = False, chunk_size: int = CHUNK_BYTES, compact_index: bool = True):
+                 with_display: bool = False, chunk_size: int = CHUNK_BYTES, compact_index: bool = True,
+                 trim_period: float | None = TRIM_PERIOD_S):
+        """compact_index: keep the summary's chunk index as bytes (PackedRecords); trim_period: s between
+        malloc_trim calls from the writer's thread (gcs.heap; None: never)."""
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
@@ -186,6 +190,7 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._q: deque = deque()
+        self.trim = PeriodicTrim(trim_period)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="mcap-recorder", daemon=True)
@@ -213,6 +218,7 @@ class McapRecorder:
     def _run(self) -> None:
         while not self._stop.wait(DRAIN_PERIOD):
             self._drain()
+            self.trim.maybe()
         self._drain()                           # what came before close() stopped the subscriber
 
     def _drain(self) -> None:
