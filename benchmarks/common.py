@@ -6,7 +6,8 @@
     print(machine_line(facts))
     write_json(args.json, {"machine": facts, ...})
 
-The machine index is the wall time of a fixed pure-Python loop (INDEX_LOOP additions, median of INDEX_REPEATS):
+The machine index is the wall time of a fixed pure-Python loop (INDEX_LOOP additions, median of INDEX_REPEATS),
+beside it the numpy index, a fixed numpy kernel (numpy_index):
 these shared machines differ up to 3x in speed and a busy host slows them further, so an absolute figure means
 little without it; a ratio measured side by side in one run means more than either (benchmarks/README.md).
 """
@@ -43,6 +44,27 @@ def machine_index(n: int = INDEX_LOOP, repeats: int = INDEX_REPEATS) -> float:
     return statistics.median(times)
 
 
+NUMPY_INDEX_SIZE = 1_000_000
+NUMPY_INDEX_PASSES = 20
+
+
+def numpy_index(size: int = NUMPY_INDEX_SIZE, passes: int = NUMPY_INDEX_PASSES, repeats: int = INDEX_REPEATS) -> float:
+    """Seconds for a fixed numpy kernel, single-threaded (median of `repeats`): `passes` of sqrt(a * a + 1) * a
+    over `size` float64, allocation included: what the vectorised paths (the batch, the plant's rows) lean on,
+    memory bandwidth more than the interpreter, so it scales differently from machine_index()."""
+    import numpy as np
+
+    a = np.linspace(0.0, 1.0, size)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(passes):
+            b = np.sqrt(a * a + 1.0) * a
+        times.append(time.perf_counter() - t0)
+    del b
+    return statistics.median(times)
+
+
 def machine(index: bool = True) -> dict:
     """Date, CPUs, versions, load average and (index=True) the machine index."""
     import numpy as np
@@ -60,6 +82,7 @@ def machine(index: bool = True) -> dict:
         pass
     if index:
         facts["machine_index_s"] = machine_index()
+        facts["numpy_index_s"] = numpy_index()
     return facts
 
 
@@ -68,6 +91,8 @@ def machine_line(facts: dict) -> str:
     load = facts.get("load_average")
     return (f"machine: {facts['cpu_count']} CPUs, Python {facts['python']}, numpy {facts['numpy']}"
             + (f", index {idx:.2f} s (a pure-Python loop of {INDEX_LOOP:.0e} additions)" if idx else "")
+            + (f", numpy index {nidx:.3f} s ({NUMPY_INDEX_PASSES} passes of sqrt(a*a+1)*a over {NUMPY_INDEX_SIZE:.0e}"
+               " float64)" if (nidx := facts.get("numpy_index_s")) else "")
             + (f", load {load[0]:.2f}" if load else ""))
 
 
