@@ -170,12 +170,12 @@ def _fly_virtual(cfg, mission, duration, params, seed, timing, say, lockstep=Fal
 def _fly_over_udp(cfg, mission, duration, params, seed, say):
     from offboard.service import OffboardService, ServiceError
     from offboard.service.flight import fly_mission
-    from offboard.service_cli import sim_priority
+    from offboard.service_cli import sim_priority, sim_rate
     from sim_bridge.process import SimProcess, free_port
 
     port = free_port()
     sim_args = ["--api-port", str(port), "--gcs-port", "none", "--api-local-port", "0", "--gcs-local-port", "0",
-                "--vehicle", str(cfg.vehicle), "--seed", str(seed), "--rate", f"{min(cfg.rate, 1000.0):g}", "--quiet"]
+                "--vehicle", str(cfg.vehicle), "--seed", str(seed), *sim_rate(min(cfg.rate, 1000.0)), "--quiet"]
     sim_args += [a for k, v in params.items() for a in ("--param", f"{k}={v:g}")]
     if cfg.lockstep:
         sim_args.append("--lockstep")

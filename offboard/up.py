@@ -44,6 +44,7 @@ from offboard.service_cli import (
     signing_key,
     signing_option,
     sim_priority,
+    sim_rate,
 )
 
 MAX_VEHICLES = 16
@@ -129,7 +130,7 @@ def main(argv) -> int:
     with tempfile.TemporaryDirectory(prefix="quadstation-up-") as tmp:
         sim = SimProcess(["--count", str(args.vehicles), "--api-port", str(args.api_port), "--api-local-port", "0",
                           "--gcs-local-port", "0", "--vehicle", args.vehicle, "--quiet",
-                          *sim_priority(args.realtime_priority),
+                          *sim_priority(args.realtime_priority), *sim_rate(args.rate),
                           *(["--signing-key", str(args.signing_key)] if args.signing_key else [])],
                          Path(tmp), limit_s=10 * 86400.0, tag="up")
         try:
