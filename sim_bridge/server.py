@@ -247,6 +247,7 @@ class VehicleRuntime:
             "links": {lk.name: lk.counters.as_dict() for lk in self.links},
             "ports": {lk.name: lk.endpoint.local_port for lk in self.links}, "crashes": v.crashes,
             "signing": self.signing_key is not None, "signing_setups": dict(self.signing_setups),
+            "failsafes": dict(v.failsafes),
         }
 
     # --- handling ----------------------------------------------------------------------------------------------
