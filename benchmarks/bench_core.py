@@ -1,6 +1,7 @@
 """Core speed figures of quadstation (a script, not a test):
 
     uv run python benchmarks/bench_core.py [--json PATH] [--quick]
+    uv run --extra anchors python benchmarks/bench_core.py --compare [--compare-duration 10] [--compare-worlds 2000]
 
 Prints (and with --json writes):
   controller_step_us     per stack in registry.available(): median and p99 microseconds of one
@@ -210,6 +211,55 @@ def bench_reproduce(quick: bool) -> dict:
     return {"wall_s": round(wall, 2), "mode": "quick" if quick else "full", "command": " ".join(run[1:])}
 
 
+# --- anchors, side by side ----------------------------------------------------------------------------
+def run_anchors(python: str, duration: float, worlds: int) -> dict:
+    """benchmarks/anchors.py under `python` (an interpreter with the anchors extra), its JSON figures."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(ROOT / "benchmarks"),
+                                                        os.environ.get("PYTHONPATH", "")]))
+    cmd = [python, str(ROOT / "benchmarks" / "anchors.py"), "--duration", f"{duration:g}", "--worlds", str(worlds),
+           "--json", "-"]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)
+    if p.returncode != 0:
+        tail = (p.stderr.strip().splitlines() or ["?"])[-1][:300]
+        return {"crazyflow": {"missing": tail}, "rotorpy": {"missing": tail}}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def compare(args) -> int:
+    """Ours beside Crazyflow (batch) and RotorPy (serial), one run, the same circle, duration and physics rate."""
+    facts = machine_facts()
+    print(machine_line(facts), flush=True)
+    d, worlds = args.compare_duration, args.compare_worlds
+    ours = {name: bench_flight(name, d, 3) for name in ("erlsm", "hpc-erlsm")}
+    for name, f in ours.items():
+        print(f"  ours simulate() {name}: {f['realtime_factor']}x real time ({d:g} s circle)", flush=True)
+    batch = bench_batch("erlsm", [worlds], d, 1, [1])["best"]
+    anchors = run_anchors(args.anchors_python, d, worlds)
+    cf, rp = anchors.get("crazyflow", {}), anchors.get("rotorpy", {})
+    rows = [("batch", f"quadstation simulate_batch erlsm, {worlds} vehicles, default variations",
+             batch["vehicle_seconds_per_s"], "vehicle-s/s",
+             "rolling spider (2.22), RK4 at 1 kHz, erlsm at 200 Hz, noise/wind/gusts/delay per vehicle, numba plant"),
+            ("batch", f"crazyflow, {worlds} worlds", cf.get("vehicle_s_per_s"), "vehicle-s/s",
+             cf.get("work", cf.get("missing", ""))),
+            ("serial", "quadstation simulate() erlsm", ours["erlsm"]["realtime_factor"], "x real time",
+             "rolling spider (2.22), RK4 at 1 kHz, erlsm at 200 Hz, full log"),
+            ("serial", "quadstation simulate() hpc-erlsm", ours["hpc-erlsm"]["realtime_factor"], "x real time",
+             "the same with the HPC compensator (3.13)-(3.16)"),
+            ("serial", "rotorpy", rp.get("realtime_factor"), "x real time", rp.get("work", rp.get("missing", "")))]
+    print(f"\nside by side, {d:g} s of the circle (index {facts['machine_index_s']:.2f} s):")
+    print(f"  {'':7s} {'what':58s} {'figure':>12s}  {'unit':12s} ratio to the anchor  the work")
+    for kind, what, val, unit, work in rows:
+        anchor = cf.get("vehicle_s_per_s") if kind == "batch" else rp.get("realtime_factor")
+        ratio = f"{val / anchor:8.1f}x" if val and anchor else "       -"
+        shown = f"{val:12,.1f}" if isinstance(val, (int, float)) else f"{'missing':>12s}"
+        print(f"  {kind:7s} {what:58s} {shown}  {unit:12s} {ratio}            {work}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": facts, "ours": {"flights": ours, "batch": batch},
+                                               "anchors": anchors}, indent=1) + "\n")
+        print(f"wrote {args.json}")
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", metavar="PATH", help="also write the figures as JSON here")
@@ -220,7 +270,16 @@ def main(argv=None) -> int:
                          "so no vehicle is parked)")
     ap.add_argument("--batch-n", default=None, help="comma-separated vehicle counts to try")
     ap.add_argument("--workers", default=None, help="comma-separated process counts to try (default 1,2)")
+    ap.add_argument("--compare", action="store_true",
+                    help="only ours beside Crazyflow (batch) and RotorPy (serial), side by side (the anchors extra: "
+                         "uv sync --extra anchors, or --anchors-python)")
+    ap.add_argument("--compare-duration", type=float, default=10.0, help="s of the circle for --compare")
+    ap.add_argument("--compare-worlds", type=int, default=2000, help="batch size for --compare")
+    ap.add_argument("--anchors-python", default=sys.executable,
+                    help="the interpreter that has crazyflow and rotorpy (default: this one)")
     args = ap.parse_args(argv)
+    if args.compare:
+        return compare(args)
     q = args.quick
     facts = machine_facts()
     print(machine_line(facts), flush=True)
