@@ -218,7 +218,8 @@ def run_anchors(python: str, duration: float, worlds: int) -> dict:
                                                         os.environ.get("PYTHONPATH", "")]))
     cmd = [python, str(ROOT / "benchmarks" / "anchors.py"), "--duration", f"{duration:g}", "--worlds", str(worlds),
            "--json", "-"]
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600)
+    with tempfile.TemporaryDirectory(prefix="quadstation-anchors-") as tmp:   # MuJoCo writes MUJOCO_LOG.TXT here
+        p = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=3600, cwd=tmp)
     if p.returncode != 0:
         tail = (p.stderr.strip().splitlines() or ["?"])[-1][:300]
         return {"crazyflow": {"missing": tail}, "rotorpy": {"missing": tail}}
