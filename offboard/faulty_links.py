@@ -41,6 +41,18 @@ def should_fail_safe(case: str) -> bool:
     return any(length > WatchdogConfig.failsafe_after for _, length in outages)
 
 
+def table_row(case: str, level: str, controller: str, finished: str, rms_mm, max_mm: float,
+              service_failsafes: list[str], vehicle_failsafes: dict, *link: object) -> str:
+    """One markdown row of the faulty-link tables (docs/faulty-links.md), in virtual or real time: the flight, its
+    failsafes (the service's first clause each; the vehicle's by cause), what the rule expects, then `link`'s
+    cells as given."""
+    svc = "; ".join(m.split(";")[0].removeprefix("failsafe: ") for m in service_failsafes) or "-"
+    veh = ", ".join(f"{c} x{n}" for c, n in vehicle_failsafes.items()) or "-"
+    cells = [case, level, controller, finished, " / ".join(f"{v:g}" for v in rms_mm), f"{max_mm:g}", f"{svc}; {veh}",
+             "fail safe" if should_fail_safe(case) else "fly on", *(str(c) for c in link)]
+    return "| " + " | ".join(cells) + " |"
+
+
 @dataclass
 class FaultyFlight:
     case: str

@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from offboard.faulty_links import CASES, fly_faulty, should_fail_safe  # noqa: E402
+from offboard.faulty_links import CASES, fly_faulty, table_row  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,13 +39,11 @@ def main(argv=None) -> int:
         for level in args.levels.split(","):
             for controller in args.controllers.split(","):
                 r = fly_faulty(case, level=level, controller=controller, seed=args.seed)
-                svc = "; ".join(m.split(";")[0].removeprefix("failsafe: ") for m in r.service_failsafes) or "-"
-                veh = ", ".join(f"{c} x{n}" for c, n in r.vehicle_failsafes.items()) or "-"
                 lost = r.counts.get("link_lost", 0) + r.counts.get("outage_lost", 0)
-                print(f"| {case} | {level} | {controller} | {'yes' if r.completed else 'no'} | "
-                      f"{' / '.join(f'{v:g}' for v in r.rms_mm)} | {r.max_mm:g} | {svc}; {veh} | "
-                      f"{'fail safe' if should_fail_safe(case) else 'fly on'} | {lost}, "
-                      f"{r.counts.get('link_reordered', 0)} | {r.refused.get('out of order', 0)} |", flush=True)
+                print(table_row(case, level, controller, "yes" if r.completed else "no", r.rms_mm, r.max_mm,
+                                r.service_failsafes, r.vehicle_failsafes,
+                                f"{lost}, {r.counts.get('link_reordered', 0)}", r.refused.get("out of order", 0)),
+                      flush=True)
     print(f"\n{time.monotonic() - t0:.0f} s of wall time")
     return 0
 

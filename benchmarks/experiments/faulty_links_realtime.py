@@ -25,7 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import machine, machine_line  # noqa: E402  (puts the project on sys.path)
 
-from offboard.faulty_links import CASES, should_fail_safe  # noqa: E402
+from offboard.faulty_links import CASES, table_row  # noqa: E402
 from offboard.faulty_relay import relay_for  # noqa: E402
 from offboard.service import OffboardService, ServiceConfig  # noqa: E402
 from sim_bridge.process import SimProcess, free_port  # noqa: E402
@@ -90,15 +90,13 @@ def main(argv=None) -> int:
         for level in args.levels.split(","):
             for controller in args.controllers.split(","):
                 r = fly(case, level, controller, args.seed)
-                svc = "; ".join(m.split(";")[0].removeprefix("failsafe: ") for m in r["service_failsafes"]) or "-"
-                veh = ", ".join(f"{c} x{n}" for c, n in r["vehicle_failsafes"].items()) or "-"
                 k = r["relay"]
                 lost = sum(v for n, v in k.items() if n.endswith((" lost", " outage")))
                 sent = sum(v for n, v in k.items() if n.endswith(" sent"))
                 reord = sum(v for n, v in k.items() if n.endswith(" reordered"))
-                print(f"| {case} | {level} | {controller} | {'yes' if r['completed'] else 'no: ' + r['outcome']} | "
-                      f"{' / '.join(f'{v:g}' for v in r['rms_mm'])} | {r['max_mm']:g} | {svc}; {veh} | "
-                      f"{'fail safe' if should_fail_safe(case) else 'fly on'} | {lost}, {reord}, {sent} |", flush=True)
+                print(table_row(case, level, controller, "yes" if r["completed"] else "no: " + r["outcome"],
+                                r["rms_mm"], r["max_mm"], r["service_failsafes"], r["vehicle_failsafes"],
+                                f"{lost}, {reord}, {sent}"), flush=True)
     print(f"\n{time.monotonic() - t0:.0f} s of wall time")
     return 0
 
