@@ -15,20 +15,24 @@ the address the vehicle last sent from. Both directions get the same faults, dra
     reorder   sent at once, skipping the delay, with this probability (netem `reorder`; needs a delay)
     outages   ((start, duration), ...) s after mark(): nothing crosses (netem `loss 100%` for a while)
 
-One thread, select() with a timeout at the next release: it never spins, and at most QUEUE_LIMIT datagrams wait
+The faults are offboard.virtual.Timing's (link_loss, link_delay, link_jitter, link_reorder, outages), drawn by its
+link_fate and link_hold, so a case means the same here as in the virtual world. One thread, select() with a
+timeout at the next release: it never spins, and at most QUEUE_LIMIT datagrams wait
 (more are dropped and counted as overflow). Loopback only.
 """
 
 from __future__ import annotations
 
 import heapq
-import math
-import random
 import select
 import socket
 import threading
 import time
 from collections import Counter
+
+import numpy as np
+
+from offboard.virtual import Timing
 
 QUEUE_LIMIT = 10_000
 RCVBUF = 4 << 20          # bytes asked for each socket's receive buffer (the kernel caps it at rmem_max)
@@ -37,21 +41,13 @@ RCVBUF = 4 << 20          # bytes asked for each socket's receive buffer (the ke
 class FaultyRelay:
     def __init__(self, target_port: int, *, port: int = 0, loss: float = 0.0, delay: float = 0.0,
                  jitter: float = 0.0, reorder: float = 0.0, outages=(), seed: int = 0, host: str = "127.0.0.1"):
-        for name, p in (("loss", loss), ("reorder", reorder)):
-            if not (0.0 <= p <= 1.0):
-                raise ValueError(f"{name} must be a probability in [0, 1] (got {p!r})")
-        if not (math.isfinite(delay) and delay >= 0 and math.isfinite(jitter) and jitter >= 0):
-            raise ValueError(f"delay and jitter must be >= 0 s (got {delay!r}, {jitter!r})")
-        if reorder and not delay:
-            raise ValueError("reorder needs a delay to skip (as netem's)")
-        self.outages = tuple((float(s), float(d)) for s, d in outages)
-        if any(not (math.isfinite(s) and math.isfinite(d) and d > 0) for s, d in self.outages):
-            raise ValueError(f"outages must be (start, duration > 0) pairs in s (got {outages!r})")
+        # the faults are the virtual world's (offboard.virtual.Timing checks them and draws each datagram's fate)
+        self.faults = Timing(link_loss=loss, link_delay=delay, link_jitter=jitter, link_reorder=reorder,
+                             outages=tuple(tuple(o) for o in outages), seed=seed)
         if not host.startswith("127."):
             raise ValueError(f"the relay stays on loopback (got {host!r})")
-        self.loss, self.delay, self.jitter, self.reorder = float(loss), float(delay), float(jitter), float(reorder)
         self.target = (host, int(target_port))
-        self.rng = random.Random(seed)
+        self.rng = np.random.default_rng(seed)
         self.counts: Counter = Counter()       # "<direction> <fate>": to_service / to_vehicle x sent, lost, ...
         self._vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)      # the vehicle sends here
         self._service = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)      # ... and we send on from here
@@ -72,12 +68,6 @@ class FaultyRelay:
         """Outages are timed from now."""
         self._t_mark = time.monotonic()
 
-    def in_outage(self, now: float) -> bool:
-        if self._t_mark is None:
-            return False
-        t = now - self._t_mark
-        return any(s <= t < s + d for s, d in self.outages)
-
     def _take(self, sock, direction: str, now: float) -> None:
         try:
             data, addr = sock.recvfrom(65535)
@@ -85,15 +75,12 @@ class FaultyRelay:
             return
         if direction == "to_service":
             self._vehicle_addr = addr
-        if self.in_outage(now):
-            self.counts[f"{direction} outage"] += 1
+        fate = self.faults.link_fate(self.rng, None if self._t_mark is None else now - self._t_mark)
+        if fate:
+            self.counts[f"{direction} {fate}"] += 1
             return
-        if self.loss and self.rng.random() < self.loss:
-            self.counts[f"{direction} lost"] += 1
-            return
-        hold = self.delay + (self.rng.uniform(0.0, self.jitter) if self.jitter else 0.0)   # offboard.virtual.Timing's
-        if self.reorder and self.rng.random() < self.reorder:
-            hold = 0.0
+        hold, reordered = self.faults.link_hold(self.rng)
+        if reordered:
             self.counts[f"{direction} reordered"] += 1
         if len(self._queue) >= QUEUE_LIMIT:
             self.counts[f"{direction} overflow"] += 1

@@ -88,19 +88,36 @@ class Timing:
         for name in ("telemetry_delay", "setpoint_delay", "late_mean", "late_cap", "link_delay", "link_jitter"):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"Timing.{name} is a non-negative number of seconds (got {v!r})")
+                raise ValueError(f"Timing.{name} is a number of seconds >= 0 (got {v!r})")
         for slip in self.slips:
             if not (len(slip) == 3 and slip[0] in ("vehicle", "loop") and int(slip[1]) == slip[1] >= 0
                     and math.isfinite(slip[2]) and slip[2] >= 0):
                 raise ValueError(f"Timing.slips: each is ('vehicle' | 'loop', period >= 0, seconds >= 0) (got "
                                  f"{slip!r})")
         if self.link_reorder > 0 and self.link_delay <= 0:
-            raise ValueError("Timing.link_reorder sends some datagrams ahead of the delayed ones: it needs a "
-                             "link_delay (as netem's reorder does)")
+            raise ValueError("Timing.link_reorder sends some datagrams ahead of the delayed ones: it needs a delay "
+                             "(Timing.link_delay), as netem's reorder does")
         for outage in self.outages:
             if not (len(outage) == 2 and all(isinstance(v, int | float) and math.isfinite(v) for v in outage)
                     and outage[0] >= 0 and outage[1] > 0):
                 raise ValueError(f"Timing.outages: each is (start >= 0, duration > 0) in seconds (got {outage!r})")
+
+    # --- the faulty link, one datagram at a time (VirtualWorld, and offboard.faulty_relay in real time) ---------
+    def link_fate(self, rng, since: float | None) -> str:
+        """What the faulty link does to a datagram sent `since` s after the outages' clock started (None: not
+        started): "outage", "lost" (link_loss, one draw from rng when it is on) or "" (it crosses)."""
+        if since is not None and any(start <= since < start + length for start, length in self.outages):
+            return "outage"
+        if self.link_loss > 0 and rng.random() < self.link_loss:
+            return "lost"
+        return ""
+
+    def link_hold(self, rng) -> tuple[float, bool]:
+        """(s a crossing datagram is held, whether it was reordered): link_reorder's share goes at once, the rest
+        waits link_delay plus uniform 0..link_jitter (a draw from rng for each fault that is on)."""
+        if self.link_reorder > 0 and rng.random() < self.link_reorder:
+            return 0.0, True
+        return self.link_delay + (self.link_jitter * float(rng.random()) if self.link_jitter > 0 else 0.0), False
 
 
 # The fields of the state messages a lying vehicle corrupts (Timing.field_lies), by message type.
@@ -171,28 +188,22 @@ class VirtualWorld:
         return sum(s for w, kk, s in self.timing.slips if w == which and k - k0 == kk)
 
     def _link_delay(self) -> float:
-        t = self.timing
-        if t.link_reorder > 0 and self.rng.random() < t.link_reorder:
+        hold, reordered = self.timing.link_hold(self.rng)
+        if reordered:
             self.counts["link_reordered"] += 1
-            return 0.0
-        return t.link_delay + (t.link_jitter * float(self.rng.random()) if t.link_jitter > 0 else 0.0)
+        return hold
 
     def _link_drops(self) -> bool:
         """Whether the faulty link (Timing.link_loss, Timing.outages) loses the datagram being sent now."""
         t = self.timing
-        if t.outages:
-            if self.mission_t0 is None and self.services and self.services[0].plan is not None \
-                    and self.services[0].plan.kind == "mission":
-                self.mission_t0 = self.clock.now()
-            if self.mission_t0 is not None:
-                since = self.clock.now() - self.mission_t0
-                if any(start <= since < start + length for start, length in t.outages):
-                    self.counts["outage_lost"] += 1
-                    return True
-        if t.link_loss > 0 and self.rng.random() < t.link_loss:
-            self.counts["link_lost"] += 1
-            return True
-        return False
+        if t.outages and self.mission_t0 is None and self.services and self.services[0].plan is not None \
+                and self.services[0].plan.kind == "mission":
+            self.mission_t0 = self.clock.now()
+        since = None if self.mission_t0 is None else self.clock.now() - self.mission_t0
+        fate = t.link_fate(self.rng, since)
+        if fate:
+            self.counts["outage_lost" if fate == "outage" else "link_lost"] += 1
+        return bool(fate)
 
     def _from_vehicle(self, data: bytes) -> None:
         """A datagram the vehicle sent: to the service's link after the telemetry delay (one period in lockstep),
