@@ -292,20 +292,22 @@ def _chunk_runner(workers: int, scheduler) -> Iterator[_Runner | None]:
         yield None
 
 
-def _fly_chunks(tasks: list[tuple], runner: _Runner | None, done: Callable[[int], None]) -> list[BatchResult]:
-    """The chunks' results in chunk order; done(vehicles) after each chunk, in the order they finish."""
-    if runner is None:
-        parts = []
-        for t in tasks:
-            parts.append(_fly_chunk(t))
-            done(len(parts[-1].diverged))
-        return parts
-    futures = [runner.submit(_fly_chunk, t) for t in tasks]
-    order = {f: j for j, f in enumerate(futures)}
+def _fly_chunks(tasks: list[tuple], runner: _Runner | None, done: Callable[[int], None] | None) -> list[BatchResult]:
+    """The chunks' results in chunk order; done(vehicles flown so far) after each chunk, in the order they finish."""
     parts: list[BatchResult | None] = [None] * len(tasks)
-    for f in runner.as_completed(futures):
-        parts[order[f]] = part = f.result()   # one fetch per chunk; a chunk's error raises here
-        done(len(part.diverged))
+    if runner is None:
+        finished = ((j, _fly_chunk(t)) for j, t in enumerate(tasks))
+    else:
+        futures = [runner.submit(_fly_chunk, t) for t in tasks]
+        order = {f: j for j, f in enumerate(futures)}
+        # one fetch per chunk; a chunk's error raises here
+        finished = ((order[f], f.result()) for f in runner.as_completed(futures))
+    flown = 0
+    for j, part in finished:
+        parts[j] = part
+        flown += len(part.diverged)
+        if done:
+            done(flown)
     return parts
 
 
@@ -354,13 +356,7 @@ def run_montecarlo(stacks: list[str], n: int, *, reference="circle", duration: f
             tasks = [(name, base, ref, duration, draws.slice(lo, hi), variations, perts, seed, j,
                       1 if runner else None)
                      for j, (lo, hi) in enumerate(bounds)]
-            flown = [0]
-
-            def done(k: int, name=name, flown=flown) -> None:
-                flown[0] += k
-                if on_chunk:
-                    on_chunk(name, flown[0], n)
-
+            done = (lambda flown, name=name: on_chunk(name, flown, n)) if on_chunk else None
             out.results[name] = _merge(name, _fly_chunks(tasks, runner, done), time.perf_counter() - t0)
             if progress:
                 progress(name, out.results[name])
@@ -399,9 +395,8 @@ def _progress_bar(stacks: list[str], n: int, *, enabled: bool):
         def on_chunk(name, done, total):
             bar.update(tasks[name], completed=done)
 
-        def progress(name, stats):
-            bar.update(tasks[name], completed=len(stats.diverged),
-                       description=f"{name}: {stats.wall_s:.1f} s")
+        def progress(name, stats):           # the bar is full by now (on_chunk): say how long it took
+            bar.update(tasks[name], description=f"{name}: {stats.wall_s:.1f} s")
 
         yield progress, on_chunk
 

@@ -131,18 +131,17 @@ def sim_priority(loop_priority: int | None) -> list[str]:
     return ["--realtime-priority", str(min(MAX_PRIORITY, loop_priority + SIM_PRIORITY - LOOP_PRIORITY))]
 
 
-SIM_RATE = 200.0          # the simulated vehicle's own control (and top telemetry) rate
-SIM_PHYSICS_RATE = 1000.0
-
-
 def sim_rate(loop_rate: float) -> list[str]:
     """The sim's --rate and --physics-rate for a loop at `loop_rate`: its state must come as often as the loop
     runs (at the sim's 200 Hz a 1 kHz loop had a new measurement one period in five), and its physics at the
-    smallest whole multiple of that rate not below 1 kHz. Nothing at the default rate, nor below the sim's 10 Hz
-    (its 200 Hz state serves a slower loop)."""
-    if loop_rate == SIM_RATE or loop_rate < 10.0:
+    smallest whole multiple of that rate not below its default 1 kHz. Nothing at the sim's default rate, nor below
+    its lowest (its default state serves a slower loop)."""
+    from sim_bridge.server import RATE_RANGE, SimConfig
+
+    default = SimConfig()
+    if loop_rate == default.rate or loop_rate < RATE_RANGE[0]:
         return []
-    physics = loop_rate * max(1, math.ceil(SIM_PHYSICS_RATE / loop_rate - 1e-9))
+    physics = loop_rate * max(1, math.ceil(default.physics_rate / loop_rate - 1e-9))
     return ["--rate", f"{loop_rate:g}", "--physics-rate", f"{physics:g}"]
 
 

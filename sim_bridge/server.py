@@ -63,6 +63,9 @@ SERVICE_PERIOD = 0.02       # s between polls of the parameter and mission serve
 VEHICLE_SPACING = 2.0       # m east between the homes of consecutive vehicles
 
 
+RATE_RANGE = (10.0, 2000.0)       # Hz: the control rates a simulated vehicle runs at
+
+
 @dataclass
 class SimConfig:
     """Everything `quadstation sim` can be told (see sim_bridge.cli)."""
@@ -107,8 +110,9 @@ class SimConfig:
             p = getattr(self, name)
             if not (p == 0 or 1 <= p <= 65535 - self.count + 1):
                 problems.append(f"{name} must be 0 or 1..65535 (got {p})")
-        if not (math.isfinite(self.rate) and 10.0 <= self.rate <= 2000.0):
-            problems.append(f"rate must be 10..2000 Hz (got {self.rate})")
+        lo, hi = RATE_RANGE
+        if not (math.isfinite(self.rate) and lo <= self.rate <= hi):
+            problems.append(f"rate must be {lo:g}..{hi:g} Hz (got {self.rate})")
         if not (math.isfinite(self.physics_rate) and self.physics_rate >= self.rate):
             problems.append(f"physics rate must be at least the control rate (got {self.physics_rate})")
         elif abs(self.physics_rate / self.rate - round(self.physics_rate / self.rate)) > 1e-9:
@@ -461,11 +465,14 @@ class VehicleRuntime:
         for link in self.links:
             link.set_signing_key(key, initial_timestamp=msg.initial_timestamp)
         self.signing_key = key
-        self._signing_reported = (sum(link.counters.signing_refused for link in self.links), -1e9)
+        self._signing_reported = (self._signing_refused(), -1e9)
         self.vehicle.say(4, f"Signing: key {outcome}, unsigned refused")   # signed with the new key
 
+    def _signing_refused(self) -> int:
+        return sum(link.counters.signing_refused for link in self.links)
+
     def _report_signing(self, now: float) -> None:
-        refused = sum(link.counters.signing_refused for link in self.links)
+        refused = self._signing_refused()
         seen, t_last = self._signing_reported
         if refused > seen and now - t_last >= 1.0:
             causes: dict[str, int] = {}

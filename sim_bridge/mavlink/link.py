@@ -114,15 +114,14 @@ class FrameCodec:
         self.verifier = verifier          # signing on: what we receive must be signed with the key
         self._decoder = mavlink2.MAVLink(None)    # never signing itself: the verifier checks (gcs.signing)
         if signing_key is not None:
-            sign_outgoing(self.mav, signing_key)
-            if self.verifier is None:
-                self.verifier = Verifier(signing_key)
+            self.set_signing_key(signing_key, verifier=verifier)
 
     def set_signing_key(self, key: bytes | None, *, initial_timestamp: int = 0,
                         verifier: Verifier | None = None) -> None:
         """Sign with `key` from now on and take only what it signs (SETUP_SIGNING); None turns signing off.
         The timestamps sent and the newest one accepted start at no less than initial_timestamp (the spec's
-        rule: the key comes with the sender's timestamp, which ours must not run behind)."""
+        rule: the key comes with the sender's timestamp, which ours must not run behind). verifier: one to share
+        (a TCP client's parser shares its link's), else a new one for the key."""
         s = self.mav.signing
         if key is None:
             s.secret_key, s.sign_outgoing = None, False
