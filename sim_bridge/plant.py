@@ -161,6 +161,7 @@ class TruthPlant:
         self.t = 0.0
         self.omega = np.zeros((self.n, 4))
         self.omega_r = np.zeros(self.n)
+        self._const_tables: dict = {}     # stage tables of inputs without a time-varying part (step)
 
     def _refresh_params(self) -> None:
         groups: dict[int, list[int]] = {}
@@ -204,7 +205,15 @@ class TruthPlant:
         self.omega = rs.omega
         self.omega_r = rs.omega @ OMEGA_R_SIGNS
         inp = inputs or PlantInputs.none(self.n)
-        sn, cs = stage_tables(float(inp.sine_w), float(inp.sine_phase), float(inp.cos_w), float(self.t), h, nsub)
+        if inp.sine_w == 0.0 and inp.cos_w == 0.0:
+            # no time-varying input: the stage values do not depend on t, so one table serves every period
+            key = (float(inp.sine_phase), h, nsub)
+            tables = self._const_tables.get(key)
+            if tables is None:
+                tables = self._const_tables[key] = stage_tables(0.0, key[0], 0.0, 0.0, h, nsub)
+            sn, cs = tables
+        else:
+            sn, cs = stage_tables(float(inp.sine_w), float(inp.sine_phase), float(inp.cos_w), float(self.t), h, nsub)
         args = (self.state, np.ascontiguousarray(rs.u_applied), np.ascontiguousarray(self.omega_r), self.params,
                 inp.wind, inp.u_sine, sn, inp.acc_cos, cs, inp.acc_const, h, nsub)
         if self.n >= self.PARALLEL_THRESHOLD:

@@ -46,10 +46,14 @@ Forms: form="sound" (flown): acceleration "velocity", inputs "applied", fb_delay
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from offboard.compensators.base import Compensator, StepRecord, channel_mask
-from offboard.compensators.tde import DelayedPerturbation, desired_dynamics_fg
+from offboard.compensators.tde import DelayedPerturbation, MeasurementFilter, rows
+from offboard.model.dynamics import feedforward_into, omega_rows
+
+__all__ = ["FB_DELAYS", "FORMS", "HierarchicalCompensator", "MeasurementFilter", "SMPC_FORMS", "hpc_loops"]
 
 FB_DELAYS = ("delayed", "current")
 SMPC_FORMS = ("printed", "integral", "off")
@@ -73,51 +77,75 @@ def resolve_filter_hz(filter_hz, form_filter_hz):
     return filter_hz
 
 
-class MeasurementFilter:
-    """Optional first-order low-pass on the measured Gamma(t - tau), exact under ZOH:
-    g_f(k) = b g_f(k-1) + (1 - b) g(k), b = exp(-2 pi f tau). None: no filter (the thesis has none).
-
-    Not in the thesis. Gamma(t - tau) differentiates the measured rates, so white rate noise sigma reaches
-    it as sigma sqrt(2) / tau (0.02 m/s -> 5.7 m/s^2 at 5 ms), and the extrapolating loops multiply it
-    (HPC sqrt(5), TLUC sqrt(19)). The filter sits before the loops, outside every feedback path when the
-    acceleration is aligned, so it adds one pole at b and no instability (analysis.py)."""
-
-    def __init__(self, cutoff_hz: float | None, dt: float):
-        if cutoff_hz is not None and not (np.isfinite(cutoff_hz) and cutoff_hz > 0):
-            raise ValueError("filter_hz must be None or a positive number of hertz")
-        self.cutoff_hz = cutoff_hz
-        self.b = 0.0 if cutoff_hz is None else float(np.exp(-2.0 * np.pi * cutoff_hz * dt))
-        self.state = None
-
-    def reset(self) -> None:
-        self.state = None
-
-    def __call__(self, g: np.ndarray) -> np.ndarray:
-        if self.cutoff_hz is None:
-            return g
-        self.state = g if self.state is None else self.b * self.state + (1.0 - self.b) * g
-        return self.state
+SMPC_CODES = {name: code for code, name in enumerate(SMPC_FORMS)}
 
 
-def hpc_loops(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, *, fb_delay: str = "current",
-              smpc: str = "printed", sm_step: float = 1.0, sm_primed=True):
-    """One period of the HPC loop arithmetic (shared by the compensator and the stability analysis).
+@numba.njit(cache=True, inline="always")
+def hpc_channel(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, fb_delayed, smpc_code, sm_step, sm_primed):
+    """(3.13)-(3.15) for one channel: (Gamma_FF, Gamma_FB, Gamma_SM). fb_delayed: the printed Gamma_FF(t - tau)
+    in (3.14); smpc_code: SMPC_CODES. See hpc_loops."""
+    ff = ff_now                                                        # (3.13)
+    fb = gamma_delayed - (ff_prev if fb_delayed else ff)               # (3.14): printed Gamma_FF(t - tau)
+    if smpc_code == 2:                                                 # "off"
+        sm = 0.0 * gamma_delayed
+    else:
+        # (3.15): S_dot(t - tau) + K Sign(S(t - tau)) = Gamma(t - tau) - Gamma_hat(t - tau) by (3.17), (3.19)
+        residual = gamma_delayed - total_prev
+        sm = sm_prev + (sm_step * residual if sm_primed else 0.0)
+    return ff, fb, sm
+
+
+@numba.njit(cache=True)
+def _hpc_loops_float(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, fb_delayed, smpc_code, sm_step, sm_primed):
+    return hpc_channel(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, fb_delayed, smpc_code, sm_step,
+                       sm_primed)
+
+
+def hpc_loops(gamma_delayed: float, ff_now: float, ff_prev: float, sm_prev: float, total_prev: float, *,
+              fb_delay: str = "current", smpc: str = "printed", sm_step: float = 1.0, sm_primed: bool = True):
+    """One period of the HPC loop arithmetic on one channel (the stability analysis calls it; the compensator runs
+    the same hpc_channel over its arrays in hpc_estimate_into).
 
     gamma_delayed: Gamma(t - tau) (3.11); ff_now: (3.13) evaluated now; ff_prev: Gamma_FF(t - tau);
     sm_prev: Gamma_SM(t - tau); total_prev: Gamma_hat(t - tau) (3.16), the estimate that was subtracted.
     sm_step: the SMPC gain per period (1 as printed; sm_rate * tau for smpc="integral").
     sm_primed: False until a previous estimate exists (the residual is then undefined and Gamma_SM stays 0).
-    Returns (Gamma_FF, Gamma_FB, Gamma_SM). Works on floats or arrays.
+    Returns (Gamma_FF, Gamma_FB, Gamma_SM) as floats.
     """
-    ff = ff_now                                                        # (3.13)
-    fb = gamma_delayed - (ff_prev if fb_delay == "delayed" else ff)    # (3.14): printed Gamma_FF(t - tau)
-    if smpc == "off":
-        sm = 0.0 * gamma_delayed
-    else:
-        # (3.15): S_dot(t - tau) + K Sign(S(t - tau)) = Gamma(t - tau) - Gamma_hat(t - tau) by (3.17), (3.19)
-        residual = gamma_delayed - total_prev
-        sm = sm_prev + np.where(sm_primed, sm_step * residual, 0.0)
-    return ff, fb, sm
+    if fb_delay not in FB_DELAYS:
+        raise ValueError(f"unknown fb_delay {fb_delay!r}; known: {', '.join(FB_DELAYS)}")
+    if smpc not in SMPC_CODES:
+        raise ValueError(f"unknown smpc {smpc!r}; known: {', '.join(SMPC_FORMS)}")
+    return _hpc_loops_float(float(gamma_delayed), float(ff_now), float(ff_prev), float(sm_prev), float(total_prev),
+                            fb_delay == "delayed", SMPC_CODES[smpc], float(sm_step), bool(sm_primed))
+
+
+@numba.njit(cache=True)
+def hpc_estimate_into(g, ff_meas, ff_prev, sm_prev, total_prev, primed, fb_delayed, smpc_code, sm_step, mask,
+                      all_channels, out):
+    """One HPC period for N vehicles: out[0..3] = Gamma_FF, Gamma_FB, Gamma_SM, Gamma_hat (3.13)-(3.16), masked by
+    channel; a non-finite estimate is dropped (its entries and the loops' non-finite entries set to 0) so it
+    never reaches the law and the loops restart. ff_prev, sm_prev, total_prev: ignored until primed."""
+    n = g.shape[0]
+    bad = False
+    for i in range(n):
+        for c in range(6):
+            fp = ff_prev[i, c] if primed else 0.0
+            sp = sm_prev[i, c] if primed else 0.0
+            tp = total_prev[i, c] if primed else 0.0
+            ff, fb, sm = hpc_channel(g[i, c], ff_meas[i, c], fp, sp, tp, fb_delayed, smpc_code, sm_step, primed)
+            if not all_channels:
+                ff, fb, sm = ff * mask[c], fb * mask[c], sm * mask[c]
+            total = ff + fb + sm                                           # (3.16)
+            if not np.isfinite(total):
+                bad = True
+            out[0, i, c], out[1, i, c], out[2, i, c], out[3, i, c] = ff, fb, sm, total
+    if bad:
+        for j in range(4):
+            for i in range(n):
+                for c in range(6):
+                    if not np.isfinite(out[j, i, c]):
+                        out[j, i, c] = 0.0
 
 
 class HierarchicalCompensator(Compensator):
@@ -176,33 +204,28 @@ class HierarchicalCompensator(Compensator):
         self._total = None       # Gamma_hat(t - tau) as returned
 
     def estimate(self, t, X, Xdot, acc=None):
-        shape = np.shape(X)
-        g = self.delayed.gamma(X, Xdot, t, acc)
+        X = np.asarray(X, float)
+        single = X.ndim != 2
+        Xr = rows(X)
+        g = self.delayed.gamma_rows(Xr, rows(np.asarray(Xdot, float)), t, acc, self.filter)
         if g is None or self._ff_meas is None:
-            zero = np.zeros(shape)
+            zero = np.zeros(X.shape)
             self._signals = {"total": zero, "ffpc": zero, "fbpc": zero, "smpc": zero}
             return zero
-        g = self.filter(g)
         primed = self._total is not None
-        ff_prev = self._ff if self._ff is not None else np.zeros(shape)
-        sm_prev = self._sm if self._sm is not None else np.zeros(shape)
-        total_prev = self._total if primed else np.zeros(shape)
-        ff, fb, sm = hpc_loops(g, self._ff_meas, ff_prev, sm_prev, total_prev, fb_delay=self.fb_delay,
-                               smpc=self.smpc, sm_step=self.sm_step, sm_primed=primed)
-        if not self._all_channels:       # skip the multiply when every channel is estimated
-            ff, fb, sm = ff * self.mask, fb * self.mask, sm * self.mask
-        total = ff + fb + sm                                            # (3.16)
-        if not np.isfinite(total.sum()):
-            # a non-finite estimate must not reach the law: drop it and restart the loops
-            total = np.where(np.isfinite(total), total, 0.0)
-            ff, fb, sm = (np.where(np.isfinite(a), a, 0.0) for a in (ff, fb, sm))
-        self._ff, self._sm, self._total = ff, sm, total
+        out = np.empty((4,) + g.shape)
+        hpc_estimate_into(g, self._ff_meas, self._ff if primed else g, self._sm if primed else g,
+                          self._total if primed else g, primed, self.fb_delay == "delayed", SMPC_CODES[self.smpc],
+                          self.sm_step, self.mask, self._all_channels, out)
+        ff, fb, sm, total = out[0], out[1], out[2], out[3]
+        self._ff, self._sm, self._total = ff, sm, total               # rows (N, 6), as the kernel takes them
+        if single:
+            ff, fb, sm, total = (a.reshape(X.shape) for a in out)
         self._signals = {"total": total, "ffpc": ff, "fbpc": fb, "smpc": sm}
         return total
 
     def record(self, rec: StepRecord) -> None:
-        self.delayed.record(rec)
-        self._ff_meas = self._feedforward(rec)
+        self._ff_meas = self._feedforward(self.delayed.record(rec))
 
     def applied(self, U_model: np.ndarray) -> None:
         rec = self.delayed.applied(U_model)
@@ -210,7 +233,9 @@ class HierarchicalCompensator(Compensator):
             self._ff_meas = self._feedforward(rec)
 
     def _feedforward(self, rec: StepRecord) -> np.ndarray:
-        # (3.13) at t - tau: the desired motion with the input that was sent (or given, inputs="applied")
-        F_d, G_d = desired_dynamics_fg(rec, self.params)
+        # (3.13) at t - tau: the desired motion with the input that was sent (or given, inputs="applied"); rec as
+        # DelayedPerturbation keeps it (rows)
         u = rec.U_model if self.delayed.inputs == "applied" else rec.U_cmd
-        return rec.Xd_ddot - F_d - G_d * u
+        out = np.empty(rec.Xd.shape)
+        feedforward_into(rec.Xd, rec.Xd_dot, omega_rows(rec.omega_r, out.shape[0]), self.params, rec.Xd_ddot, u, out)
+        return out

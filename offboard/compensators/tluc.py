@@ -28,11 +28,12 @@ acceleration "printed" (4.9), inputs "commanded". loops=1 (TDE), 2 or 3 (printed
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from offboard.compensators.base import Compensator, StepRecord, channel_mask
-from offboard.compensators.hpc import FORM_DEFAULT, SOUND_FILTER_HZ, MeasurementFilter, resolve_filter_hz
-from offboard.compensators.tde import DelayedPerturbation
+from offboard.compensators.hpc import FORM_DEFAULT, SOUND_FILTER_HZ, resolve_filter_hz
+from offboard.compensators.tde import DelayedPerturbation, MeasurementFilter, rows
 
 # The flown form filters Gamma(t - tau) at 10 Hz like the HPC's (hpc.MeasurementFilter): unfiltered, the loops'
 # extrapolation (4.11)-(4.12) multiplies a one-period error; in real time the switch to tluc-erlsm under the
@@ -43,18 +44,58 @@ FORMS = {
 }
 
 
-def tluc_loops(gamma_delayed, eta1_prev, eta2_prev, *, loops: int = 3, primed1=True, primed2=True):
-    """One period of the TLUC loop arithmetic (4.8), (4.11), (4.12) (shared with the stability analysis).
+@numba.njit(cache=True, inline="always")
+def tluc_channel(gamma_delayed, eta1_prev, eta2_prev, loops, primed1, primed2):
+    """(4.8), (4.11), (4.12) for one channel: (eta1, eta2, eta3). See tluc_loops."""
+    eta1 = gamma_delayed                                                        # (4.8)
+    eta2 = gamma_delayed - eta1_prev if primed1 and loops >= 2 else 0.0         # (4.11)
+    eta3 = gamma_delayed - eta1_prev - eta2_prev if primed2 and loops >= 3 else 0.0  # (4.12)
+    return eta1, eta2, eta3
+
+
+@numba.njit(cache=True)
+def _tluc_loops_float(gamma_delayed, eta1_prev, eta2_prev, loops, primed1, primed2):
+    return tluc_channel(gamma_delayed, eta1_prev, eta2_prev, loops, primed1, primed2)
+
+
+def tluc_loops(gamma_delayed: float, eta1_prev: float, eta2_prev: float, *, loops: int = 3, primed1: bool = True,
+               primed2: bool = True):
+    """One period of the TLUC loop arithmetic on one channel (the stability analysis calls it; the compensator
+    runs the same tluc_channel over its arrays in tluc_estimate_into).
 
     gamma_delayed: Gamma(t - tau); eta1_prev, eta2_prev: eta1(t - tau), eta2(t - tau).
     primed1 / primed2: whether eta1(t - tau) / eta2(t - tau) existed (at the start the loops come in one
     period after another instead of extrapolating from zeros).
-    Returns (eta1, eta2, eta3). Works on floats or arrays.
+    Returns (eta1, eta2, eta3) as floats.
     """
-    eta1 = gamma_delayed                                                        # (4.8)
-    eta2 = np.where(primed1 and loops >= 2, gamma_delayed - eta1_prev, 0.0)     # (4.11)
-    eta3 = np.where(primed2 and loops >= 3, gamma_delayed - eta1_prev - eta2_prev, 0.0)  # (4.12)
-    return eta1, eta2, eta3
+    return _tluc_loops_float(float(gamma_delayed), float(eta1_prev), float(eta2_prev), int(loops), bool(primed1),
+                             bool(primed2))
+
+
+@numba.njit(cache=True)
+def tluc_estimate_into(g, eta1_prev, eta2_prev, loops, primed1, primed2, mask, all_channels, out):
+    """One TLUC period for N vehicles: out[0..3] = eta1, eta2, eta3, Gamma_hat (4.8)-(4.12), masked by channel;
+    a non-finite estimate is dropped (the loops' non-finite entries set to 0, the total summed again).
+    eta1_prev / eta2_prev are ignored unless primed1 / primed2."""
+    n = g.shape[0]
+    bad = False
+    for i in range(n):
+        for c in range(6):
+            e1, e2, e3 = tluc_channel(g[i, c], eta1_prev[i, c] if primed1 else 0.0,
+                                      eta2_prev[i, c] if primed2 else 0.0, loops, primed1, primed2)
+            if not all_channels:
+                e1, e2, e3 = e1 * mask[c], e2 * mask[c], e3 * mask[c]
+            total = e1 + e2 + e3                                                 # (4.10)
+            if not np.isfinite(total):
+                bad = True
+            out[0, i, c], out[1, i, c], out[2, i, c], out[3, i, c] = e1, e2, e3, total
+    if bad:
+        for i in range(n):
+            for c in range(6):
+                for j in range(3):
+                    if not np.isfinite(out[j, i, c]):
+                        out[j, i, c] = 0.0
+                out[3, i, c] = out[0, i, c] + out[1, i, c] + out[2, i, c]
 
 
 class ThreeLoopCompensator(Compensator):
@@ -102,26 +143,23 @@ class ThreeLoopCompensator(Compensator):
         self._eta2 = None
 
     def estimate(self, t, X, Xdot, acc=None):
-        shape = np.shape(X)
-        g = self.delayed.gamma(X, Xdot, t, acc)
+        X = np.asarray(X, float)
+        single = X.ndim != 2
+        g = self.delayed.gamma_rows(rows(X), rows(np.asarray(Xdot, float)), t, acc, self.filter)
         if g is None:
-            zero = np.zeros(shape)
+            zero = np.zeros(X.shape)
             self._signals = {"total": zero, "eta1": zero, "eta2": zero, "eta3": zero}
             return zero
-        g = self.filter(g)
         p1, p2 = self._eta1 is not None, self._eta2 is not None
-        e1p = self._eta1 if p1 else np.zeros(shape)
-        e2p = self._eta2 if p2 else np.zeros(shape)
-        e1, e2, e3 = tluc_loops(g, e1p, e2p, loops=self.n_loops, primed1=p1, primed2=p2)
-        if not self._all_channels:       # skip the multiply when every channel is estimated
-            e1, e2, e3 = e1 * self.mask, e2 * self.mask, e3 * self.mask
-        total = e1 + e2 + e3                                                     # (4.10)
-        if not np.isfinite(total.sum()):
-            e1, e2, e3 = (np.where(np.isfinite(a), a, 0.0) for a in (e1, e2, e3))
-            total = e1 + e2 + e3
-        # eta2 is primed once eta1(t - tau) existed, eta3 once eta2(t - tau) did
+        out = np.empty((4,) + g.shape)
+        tluc_estimate_into(g, self._eta1 if p1 else g, self._eta2 if p2 else g, self.n_loops, p1, p2, self.mask,
+                           self._all_channels, out)
+        e1, e2, e3, total = out[0], out[1], out[2], out[3]
+        # eta2 is primed once eta1(t - tau) existed, eta3 once eta2(t - tau) did (kept as rows)
         self._eta1 = e1
         self._eta2 = e2 if p1 else None
+        if single:
+            e1, e2, e3, total = (a.reshape(X.shape) for a in out)
         self._signals = {"total": total, "eta1": e1, "eta2": e2, "eta3": e3}
         return total
 

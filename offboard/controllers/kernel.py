@@ -1,8 +1,8 @@
 """One compiled control period of a sliding-mode stack (see sliding.py for the law it implements).
 
-The kernel runs the position channels, the desired attitude, the desired-angle derivative filter, the
-attitude channels, the guards and the rotor limits for N vehicles at once, calling the one-channel
-equations of laws.py. Keeping the whole period compiled is what keeps a step of any stack within tens of
+The kernel runs the nominal model F, G (3.4) at the measurement, the position channels, the desired
+attitude, the desired-angle derivative filter, the attitude channels, the guards and the rotor limits for
+N vehicles at once, calling the one-channel equations of laws.py. Keeping the whole period compiled is what keeps a step of any stack within tens of
 microseconds from CPython (benchmarks/bench_core.py).
 """
 
@@ -20,6 +20,7 @@ from offboard.controllers.laws import (
     surface_equivalent,
     surface_value,
 )
+from offboard.model.dynamics import fg_into
 from offboard.model.mixer import allocate
 
 # per-channel gain table columns (gains[c, G_*]) and configuration columns (cfg[c, C_*])
@@ -45,13 +46,16 @@ def _channel(c, e, ed, acc_d, F, gamma, cfg, gains, sta_v, dt):
 
 
 @numba.njit(cache=True)
-def stack_step(X, Xdot, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc, cfg, gains, position_law,
-               deriv_mode, omega_f, filt_a, filt_b, mass, max_tilt, dt, hover_u1, m_inv_t, m_t, w2_min, w2_max,
-               sta_v, f_pos, f_vel, Xd, Xd_dot, Xd_ddot, U, S, R, u, omega, omega_r, U_model, limited, saturated,
-               nonfinite, att_raw):
+def stack_step(X, Xdot, omega_r_prev, params, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc, cfg, gains,
+               position_law, deriv_mode, omega_f, filt_a, filt_b, mass, max_tilt, dt, hover_u1, m_inv_t, m_t, w2_min,
+               w2_max, sta_v, f_pos, f_vel, Xd, Xd_dot, Xd_ddot, U, S, R, u, omega, omega_r, U_model, limited,
+               saturated, nonfinite, att_raw):
     n = X.shape[0]
     w2 = np.empty(4)
+    tq = np.empty(3)
     for i in range(n):
+        # --- the nominal model (3.4) at the measurement, with the rotor speed w_r of the last period -------
+        fg_into(X[i], Xdot[i], omega_r_prev[i], params, 0.0, 0.0, 0.0, F[i], G[i])
         # --- position channels x, y, z (thesis indices 3, 4, 5) ---------------------------------
         vx = vy = vz = 0.0
         for j in range(3):
@@ -92,7 +96,6 @@ def stack_step(X, Xdot, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate, yaw_acc
             f_vel[i, a] = filt_a[1, 0] * p_ + filt_a[1, 1] * v_ + filt_b[1] * ang
         Xd_dot[i, 2], Xd_ddot[i, 2] = yaw_rate, yaw_acc
         # --- attitude channels phi, theta, psi -----------------------------------------------------
-        tq = np.empty(3)
         for c in range(3):
             e = X[i, c] - Xd[i, c]
             if c == 2:

@@ -27,9 +27,11 @@ from offboard.compensators.base import Compensator, StepRecord
 from offboard.controllers.base import Controller
 from offboard.controllers.desired_attitude import POSITION_LAWS
 from offboard.controllers.kernel import DERIVATIVE_CODES, N_CFG, N_GAINS, POSITION_LAW_CODES, stack_step
-from offboard.model.dynamics import nominal_fg, virtual_inputs
+from offboard.model.dynamics import virtual_inputs
 from offboard.model.vehicle import Vehicle
 from offboard.types import Command, ReferenceSample, State
+
+_COMP_KEYS: dict[str, str] = {}     # a compensator signal's key in the stack's signals ("comp." + its name)
 
 
 class ChannelLaw:
@@ -132,7 +134,7 @@ class SlidingModeStack(Controller):
                 self._sta_v[:] = self._pending_integral
                 self._pending_integral = None
         omega_r = self.omega_r
-        F, G = nominal_fg(X, Xdot, omega_r, self.params)
+        F, G = np.empty((n, 6)), np.empty((n, 6))                # (3.4) at the measurement, from the kernel
         acc = getattr(state, "acc", None)
         if acc is not None:
             acc = np.asarray(acc, float).reshape(X.shape[:-1] + (3,))
@@ -145,7 +147,7 @@ class SlidingModeStack(Controller):
         saturated = np.empty((n, 4), np.bool_)
         att_raw = np.empty((n, 2))
         mixer = self.mixer
-        stack_step(X, Xdot, F, G, gamma, np.asarray(ref.pos, float), np.asarray(ref.vel, float),
+        stack_step(X, Xdot, omega_r, self.params, F, G, gamma, np.asarray(ref.pos, float), np.asarray(ref.vel, float),
                    np.asarray(ref.acc, float), float(ref.yaw), float(ref.yaw_rate), float(ref.yaw_acc),
                    self.cfg, self.gains, self._codes[0], self._codes[1], self._omega_f, self._fa, self._fb,
                    self.vehicle.mass, self.max_tilt, self.dt, self.hover[0], mixer.m_inv_t, mixer.m_t,
@@ -161,7 +163,7 @@ class SlidingModeStack(Controller):
         sig = {"S": S, "reach": R, "gamma_hat": gamma, "Xd_dot": Xd_dot, "Xd_ddot": Xd_ddot,
                "attitude_raw": att_raw}
         for key, val in self.compensator.signals().items():
-            sig[f"comp.{key}"] = val
+            sig[_COMP_KEYS.get(key) or _COMP_KEYS.setdefault(key, f"comp.{key}")] = val
         if single:
             sig = {k: v[0] for k, v in sig.items()}
             self.signals = sig

@@ -55,6 +55,21 @@ def levant_gains(lipschitz, lambdas=LEVANT_LAMBDA):
 
 
 @numba.njit(cache=True)
+def _levant_update(y, meas, mu, printed, B1, B2, B3, h, substeps, now):
+    """One update of (5.11) over flattened arrays: the state y (3, k) = (Y0, Y1, Y2) at the measurement's time
+    into now (3, k), then y stepped in place. A non-finite measurement is replaced by the current Y0 (the first
+    line then just integrates Y1); Pi_1's reference is the measurement (flown) or the printed x_d = P_L - mu."""
+    k = y.shape[1]
+    m = np.empty(k)
+    r = np.empty(k)
+    for i in range(k):
+        now[0, i], now[1, i], now[2, i] = y[0, i], y[1, i], y[2, i]
+        m[i] = meas[i] if np.isfinite(meas[i]) else y[0, i]
+        r[i] = m[i] - mu[i % 3] if printed else m[i]
+    _levant_steps(y[0], y[1], y[2], m, r, B1, B2, B3, h, substeps)
+
+
+@numba.njit(cache=True)
 def _levant_steps(y0, y1, y2, m, r, B1, B2, B3, h, substeps):
     """(5.11) by forward Euler, in place, elementwise over flattened arrays (one equation set)."""
     for i in range(y0.shape[0]):
@@ -100,11 +115,15 @@ class LevantDifferentiator:
         self.reset()
 
     def reset(self) -> None:
-        self.y0 = self.y1 = self.y2 = None
+        self._y = None             # (3, k): Y0, Y1, Y2 of the k = prod(shape) differentiated signals
+        self._shape = None
 
     @property
     def state(self):
-        return self.y0, self.y1, self.y2
+        """(Y0, Y1, Y2) in the measurement's shape (None before the first update)."""
+        if self._y is None:
+            return None, None, None
+        return tuple(a.reshape(self._shape) for a in self._y)
 
     def update(self, measurement, dt: float):
         """Take the measurement at t_k and advance to t_k + dt; returns (Y0, Y1, Y2) at t_k.
@@ -116,22 +135,18 @@ class LevantDifferentiator:
         m = np.asarray(measurement, float)
         if m.shape[-1] != 3:
             raise ValueError("the measurement is a position (..., 3)")
-        if not (dt > 0 and np.isfinite(dt)):
+        if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt must be a positive number of seconds (got {dt!r})")
-        if self.y0 is None or self.y0.shape != m.shape:
-            self.y0 = np.where(np.isfinite(m), m, 0.0)
-            self.y1 = np.zeros(m.shape)
-            self.y2 = np.zeros(m.shape)
-            return self.y0.copy(), self.y1.copy(), self.y2.copy()
-        ok = np.isfinite(m)
-        m = np.where(ok, m, self.y0)           # a lost measurement: the first line just integrates Y1
-        # Pi_1's reference: P_L (flown) or the printed x_d = P_L - mu
-        r = m if self.pi1 == "leader" else m - self.mu
-        now = self.y0.copy(), self.y1.copy(), self.y2.copy()
         shape = m.shape
-        y0, y1, y2 = (np.ascontiguousarray(a, dtype=np.float64).reshape(-1).copy() for a in now)
-        _levant_steps(y0, y1, y2, np.ascontiguousarray(m, dtype=np.float64).reshape(-1),
-                      np.ascontiguousarray(r, dtype=np.float64).reshape(-1), self.B1, self.B2, self.B3,
-                      dt / self.substeps, self.substeps)
-        self.y0, self.y1, self.y2 = y0.reshape(shape), y1.reshape(shape), y2.reshape(shape)
-        return now
+        if self._y is None or self._shape != shape:
+            self._shape = shape
+            self._y = np.zeros((3, m.size))
+            self._y[0] = np.where(np.isfinite(m), m, 0.0).reshape(-1)
+            now = self._y.copy()
+        else:
+            now = np.empty(self._y.shape)
+            _levant_update(self._y, m if m.ndim == 1 else m.reshape(-1), self.mu, self.pi1 == "printed", self.B1,
+                           self.B2, self.B3, dt / self.substeps, self.substeps, now)
+        if m.ndim == 1:
+            return now[0], now[1], now[2]
+        return now[0].reshape(shape), now[1].reshape(shape), now[2].reshape(shape)

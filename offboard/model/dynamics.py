@@ -74,15 +74,34 @@ def model_fg(X, Xdot, omega_r, p):
     return F, G
 
 
+@numba.njit(cache=True)
+def feedforward_into(Xd, Xd_dot, omega_r, p, Xd_ddot, U, out):
+    """Xddot_d - F(Xdot_d) - G(X_d) U for N vehicles into out (N, 6): the desired motion's perturbation with the
+    input U, the feed-forward compensator (3.13); F and G of the desired state as model_fg gives them."""
+    f = np.empty(6)
+    g = np.empty(6)
+    for i in range(Xd.shape[0]):
+        fg_into(Xd[i], Xd_dot[i], omega_r[i], p, 0.0, 0.0, 0.0, f, g)
+        for c in range(6):
+            out[i, c] = Xd_ddot[i, c] - f[c] - g[c] * U[i, c]
+
+
+def omega_rows(omega_r, n: int) -> np.ndarray:
+    """w_r as (n,) float64 for the kernels: a per-vehicle array as it is, else its first value (0 if empty) for all."""
+    if type(omega_r) is np.ndarray and omega_r.shape == (n,) and omega_r.dtype == np.float64:
+        return omega_r
+    wr = np.asarray(omega_r, dtype=np.float64)
+    if wr.shape != (n,):
+        wr = np.full(n, float(wr.reshape(-1)[0]) if wr.size else 0.0)
+    return wr
+
+
 def nominal_fg(X: np.ndarray, Xdot: np.ndarray, omega_r, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """F and diag(G) for arrays of shape (6,) or (N, 6) (a convenience over model_fg)."""
     single = np.ndim(X) == 1
     X2 = X.reshape(1, 6) if single else X
     Xd2 = Xdot.reshape(1, 6) if single else Xdot
-    wr = np.asarray(omega_r, dtype=np.float64)
-    if wr.shape != X2.shape[:1]:
-        wr = np.full(X2.shape[:1], float(wr.reshape(-1)[0]) if wr.size else 0.0)
-    F, G = model_fg(X2, Xd2, wr, p)
+    F, G = model_fg(X2, Xd2, omega_rows(omega_r, X2.shape[0]), p)
     if single:
         return F[0], G[0]
     return F, G

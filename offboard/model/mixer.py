@@ -141,11 +141,12 @@ class Mixer:
         """w_i^2 for a request within the rotor limits (allocate(): torques kept, thrust gives way first),
         and the per-rotor saturation flags. A non-finite request gives all rotors at omega_min, flagged."""
         u = np.asarray(u, dtype=np.float64)
-        u2 = np.ascontiguousarray(u.reshape(-1, 4))
-        w2 = np.empty_like(u2)
+        rows = u.ndim == 2 and u.flags.c_contiguous       # (N, 4) as the plant passes it: no reshaping
+        u2 = u if rows else np.ascontiguousarray(u.reshape(-1, 4))
+        w2 = np.empty(u2.shape)
         sat = np.empty(u2.shape, np.bool_)
         allocate_batch(u2, self.m_inv_t, self.w2_min, self.w2_max, w2, sat)
-        return w2.reshape(u.shape), sat.reshape(u.shape)
+        return (w2, sat) if rows else (w2.reshape(u.shape), sat.reshape(u.shape))
 
     def solve(self, u: np.ndarray) -> RotorSolution:
         """Rotor speeds for a request, clipped to the rotor limits; reports which rotors saturated.
