@@ -215,6 +215,23 @@ def test_rows_do_not_depend_on_the_other_rows_bit_for_bit():
         assert np.array_equal(one.rms[0], whole.rms[i])
 
 
+def test_threaded_stack_rows_equal_the_serial_kernel_bit_for_bit(monkeypatch):
+    """From PARALLEL_THRESHOLD vehicles the stack's rows run on numba's threads (kernel.stack_step_parallel):
+    the same numbers as the serial kernel, for a compensated stack with per-vehicle truths and delays."""
+    import offboard.controllers.sliding as sliding
+
+    n = sliding.PARALLEL_THRESHOLD + 44
+    v = rolling_spider()
+    rng = np.random.default_rng(4)
+    truths = [v.scaled(mass=m, inertia=i) for m, i in zip(rng.uniform(0.8, 1.2, n), rng.uniform(0.8, 1.2, n))]
+    kw = dict(truths=truths, delay=rng.choice([0.0, 0.005, 0.01], n), perturbations=(thesis_sine(),), threads=1)
+    threaded = simulate_batch(make_controller(STACK), Circle(), 0.5, **kw)
+    monkeypatch.setattr(sliding, "PARALLEL_THRESHOLD", n + 1)
+    serial = simulate_batch(make_controller(STACK), Circle(), 0.5, **kw)
+    assert np.array_equal(threaded.final_state, serial.final_state)
+    assert np.array_equal(threaded.rms, serial.rms) and np.array_equal(threaded.saturation, serial.saturation)
+
+
 def test_a_diverging_vehicle_does_not_affect_the_others():
     v = rolling_spider()
     truths = [v, v, v.scaled(mass=1.1), v.scaled(inertia=0.9)]

@@ -2,8 +2,9 @@
 
 The kernel runs the nominal model F, G (3.4) at the measurement, the position channels, the desired
 attitude, the desired-angle derivative filter, the attitude channels, the guards and the rotor limits for
-N vehicles at once, calling the one-channel equations of laws.py. Keeping the whole period compiled is what keeps a step of any stack within tens of
-microseconds from CPython (benchmarks/bench_core.py).
+N vehicles at once, calling the one-channel equations of laws.py. Keeping the whole period compiled is what
+keeps a step of any stack within tens of microseconds from CPython (benchmarks/bench_core.py); a batch of
+PARALLEL_THRESHOLD vehicles or more spreads its rows over numba's threads (stack_step_parallel).
 """
 
 from __future__ import annotations
@@ -131,3 +132,27 @@ def stack_step(X, Xdot, omega_r_prev, params, F, G, gamma, pos_d, vel_d, acc_d, 
         U_model[i, 3] = u[i, 0] * (cph * sth * cps + sph * sps)
         U_model[i, 4] = u[i, 0] * (cph * sth * sps - sph * cps)
         U_model[i, 5] = u[i, 0]
+
+
+PARALLEL_THRESHOLD = 256     # vehicles: from here a period's rows are spread over numba's threads (plant.py's too)
+
+
+@numba.njit(cache=True, parallel=True)
+def stack_step_parallel(chunks, X, Xdot, omega_r_prev, params, F, G, gamma, pos_d, vel_d, acc_d, yaw, yaw_rate,
+                        yaw_acc, cfg, gains, position_law, deriv_mode, omega_f, filt_a, filt_b, mass, max_tilt, dt,
+                        hover_u1, m_inv_t, m_t, w2_min, w2_max, sta_v, f_pos, f_vel, Xd, Xd_dot, Xd_ddot, U, S, R, u,
+                        omega, omega_r, U_model, limited, saturated, nonfinite, att_raw):
+    """stack_step with the vehicles spread over `chunks` threads: each row is computed as the serial kernel
+    computes it (a row's numbers do not depend on the others), the chunks in parallel."""
+    n = X.shape[0]
+    size = (n + chunks - 1) // chunks
+    for c in numba.prange(chunks):
+        lo = c * size
+        hi = min(n, lo + size)
+        if lo < hi:
+            stack_step(X[lo:hi], Xdot[lo:hi], omega_r_prev[lo:hi], params, F[lo:hi], G[lo:hi], gamma[lo:hi], pos_d,
+                       vel_d, acc_d, yaw, yaw_rate, yaw_acc, cfg, gains, position_law, deriv_mode, omega_f, filt_a,
+                       filt_b, mass, max_tilt, dt, hover_u1, m_inv_t, m_t, w2_min, w2_max, sta_v[lo:hi],
+                       f_pos[lo:hi], f_vel[lo:hi], Xd[lo:hi], Xd_dot[lo:hi], Xd_ddot[lo:hi], U[lo:hi], S[lo:hi],
+                       R[lo:hi], u[lo:hi], omega[lo:hi], omega_r[lo:hi], U_model[lo:hi], limited[lo:hi],
+                       saturated[lo:hi], nonfinite[lo:hi], att_raw[lo:hi])

@@ -21,12 +21,21 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from offboard.compensators.base import Compensator, StepRecord
 from offboard.controllers.base import Controller
 from offboard.controllers.desired_attitude import POSITION_LAWS
-from offboard.controllers.kernel import DERIVATIVE_CODES, N_CFG, N_GAINS, POSITION_LAW_CODES, stack_step
+from offboard.controllers.kernel import (
+    DERIVATIVE_CODES,
+    N_CFG,
+    N_GAINS,
+    PARALLEL_THRESHOLD,
+    POSITION_LAW_CODES,
+    stack_step,
+    stack_step_parallel,
+)
 from offboard.model.dynamics import virtual_inputs
 from offboard.model.vehicle import Vehicle
 from offboard.types import Command, ReferenceSample, State
@@ -147,12 +156,16 @@ class SlidingModeStack(Controller):
         saturated = np.empty((n, 4), np.bool_)
         att_raw = np.empty((n, 2))
         mixer = self.mixer
-        stack_step(X, Xdot, omega_r, self.params, F, G, gamma, np.asarray(ref.pos, float), np.asarray(ref.vel, float),
-                   np.asarray(ref.acc, float), float(ref.yaw), float(ref.yaw_rate), float(ref.yaw_acc),
-                   self.cfg, self.gains, self._codes[0], self._codes[1], self._omega_f, self._fa, self._fb,
-                   self.vehicle.mass, self.max_tilt, self.dt, self.hover[0], mixer.m_inv_t, mixer.m_t,
-                   mixer.w2_min, mixer.w2_max, self._sta_v, self._f_pos, self._f_vel, Xd, Xd_dot, Xd_ddot, U, S,
-                   R, u, omega, new_wr, U_model, limited, saturated, nonfinite, att_raw)
+        args = (X, Xdot, omega_r, self.params, F, G, gamma, np.asarray(ref.pos, float), np.asarray(ref.vel, float),
+                np.asarray(ref.acc, float), float(ref.yaw), float(ref.yaw_rate), float(ref.yaw_acc),
+                self.cfg, self.gains, self._codes[0], self._codes[1], self._omega_f, self._fa, self._fb,
+                self.vehicle.mass, self.max_tilt, self.dt, self.hover[0], mixer.m_inv_t, mixer.m_t,
+                mixer.w2_min, mixer.w2_max, self._sta_v, self._f_pos, self._f_vel, Xd, Xd_dot, Xd_ddot, U, S,
+                R, u, omega, new_wr, U_model, limited, saturated, nonfinite, att_raw)
+        if n >= PARALLEL_THRESHOLD and numba.get_num_threads() > 1:
+            stack_step_parallel(numba.get_num_threads(), *args)       # a batch: its rows over the threads
+        else:
+            stack_step(*args)
         self.omega_r = new_wr
         self._last_X = X
         self.compensator.record(StepRecord(
