@@ -557,8 +557,10 @@ class VehicleRuntime:
 
     def _run_lockstep(self) -> None:
         self.t_start = time.monotonic()
-        last_hb = 0.0
-        last_ticks = -1
+        # the first HEARTBEAT at once: a client identifies the vehicle by it, and until the first setpoint no tick
+        # sends one (waiting LOCKSTEP_HEARTBEAT for it cost every lockstep trial a second at its start)
+        last_hb = -math.inf
+        last_ticks = 0
         next_service = 0.0
         while not self._stop.is_set():
             socks = self._sockets()

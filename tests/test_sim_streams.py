@@ -12,6 +12,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 from sim_peer import Client
 
+from sim_bridge.server import LOCKSTEP_HEARTBEAT
+
 M = mavlink2
 NAN = float("nan")
 HOME = (47.397742, 8.545594, 488.0)
@@ -167,6 +169,17 @@ def test_lockstep_streams_run_on_simulated_time(make_sim):
     t_frozen = srv.runtimes[0].vehicle.t
     hb = [m for m in collect(api, 1.6) if m.get_type() == "HEARTBEAT"]
     assert len(hb) >= 1 and srv.runtimes[0].vehicle.t == t_frozen   # time stands still; the link stays up
+
+
+def test_a_lockstep_vehicle_says_its_heartbeat_before_the_first_setpoint(make_sim):
+    """A client identifies the vehicle by its HEARTBEAT, and until the first setpoint no lockstep tick sends one:
+    the first goes out as the vehicle's loop starts, not after LOCKSTEP_HEARTBEAT s of standing still (which cost
+    every lockstep trial that second at its start)."""
+    srv, api, gcs = make_sim(lockstep=True, gcs_port=None)      # returns once a HEARTBEAT was heard
+    heard = time.monotonic()
+    rt = srv.runtimes[0]
+    assert rt.ticks == 0                                        # no setpoint yet: not a tick's telemetry
+    assert heard - rt.t_start < LOCKSTEP_HEARTBEAT               # the one at the start, not the standing-still one
 
 
 def test_telemetry_in_flight(make_virtual_sim):
