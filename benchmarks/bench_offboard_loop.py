@@ -8,12 +8,22 @@ periods (fraction of the due periods), state-to-setpoint latency p50 / p99 (arri
 message used -> setpoint sent, client side), and the controller stage's compute time. Percentiles are over the
 whole run (the loop's window is sized to it). The simulated vehicle runs at the same rate as the loop.
 Targets (issue 4): at 200 Hz p99 jitter <= 0.5 ms and zero missed deadlines; at 1 kHz missed <= 0.1 %.
+
+    uv run python benchmarks/bench_offboard_loop.py --up [--up-runs 3] [--up-rate 1000] [--up-duration 20]
+
+the `quadstation up` case (issue 15 item 6): `quadstation up --no-web --rate R --duration D` as a user runs it
+(hpc-erlsm, the circle, the recorder's and telemetry's threads beside the loop), --up-runs times, each run's
+result line read back: loop rate, missed deadlines (as a share of the loop's periods), periods that
+waited for or went without their measurement, RMS. Targets: >= 995 Hz, <= 0.1 % missed, <= 0.1 % without a
+measurement, RMS no worse than at 200 Hz.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
+import subprocess
 import sys
 import tempfile
 import time
@@ -61,6 +71,44 @@ def run(rate: float, duration: float, controller: str, telemetry: bool = True) -
             "total_ms": stats["compute_ms"].get("total", {})}
 
 
+RESULT = re.compile(r"completed; RMS x (?P<x>[\d.]+) y (?P<y>[\d.]+) z (?P<z>[\d.]+) m; loop (?P<hz>[\d.]+) Hz, "
+                    r"jitter p99 (?P<jit>[\d.]+) ms, (?P<missed>\d+) missed of (?P<ticks>\d+) periods, "
+                    r"(?P<waited>\d+) periods waited for their measurement, (?P<without>\d+) went without")
+
+
+def run_up(rate: float, duration: float) -> dict:
+    """One `quadstation up --no-web --rate R --duration D`: its result line's figures (RuntimeError if it did not
+    complete the mission or print the line)."""
+    cmd = [sys.executable, "-m", "offboard.cli", "up", "--no-web", "--rate", f"{rate:g}", "--duration", f"{duration:g}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 180)
+    m = RESULT.search(proc.stdout)
+    if m is None:
+        raise RuntimeError(f"`quadstation up` printed no completed result line (exit {proc.returncode}):\n"
+                           f"{proc.stdout[-2000:]}{proc.stderr[-2000:]}")
+    g = m.groupdict()
+    out = {k: float(g[k]) for k in ("x", "y", "z", "hz", "jit")}
+    out.update({k: int(g[k]) for k in ("missed", "ticks", "waited", "without")})
+    periods = max(1, out["ticks"])                # the loop's periods up to the mission's end
+    out["missed_pct"], out["without_pct"] = 100.0 * out["missed"] / periods, 100.0 * out["without"] / periods
+    return out
+
+
+def main_up(args) -> int:
+    facts = machine()
+    print(machine_line(facts), flush=True)
+    runs = []
+    for i in range(args.up_runs):
+        r = run_up(args.up_rate, args.up_duration)
+        runs.append(r)
+        print(f"up --rate {args.up_rate:g}, run {i + 1}: loop {r['hz']:.1f} Hz, {r['missed']} missed of {r['ticks']} "
+              f"periods ({r['missed_pct']:.2f} %), {r['waited']} waited for their measurement, "
+              f"{r['without']} went without ({r['without_pct']:.3f} %), RMS x {r['x'] * 1e3:.1f} y {r['y'] * 1e3:.1f} "
+              f"z {r['z'] * 1e3:.1f} mm", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": facts, "up_runs": runs}, indent=1))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=120.0)
@@ -68,7 +116,13 @@ def main(argv=None) -> int:
     ap.add_argument("--controller", default="erlsm")
     ap.add_argument("--json", default=None)
     ap.add_argument("--no-telemetry", action="store_true", help="without zenoh telemetry (to see its cost)")
+    ap.add_argument("--up", action="store_true", help="only the `quadstation up` case (see the module docstring)")
+    ap.add_argument("--up-runs", type=int, default=3)
+    ap.add_argument("--up-rate", type=float, default=1000.0)
+    ap.add_argument("--up-duration", type=float, default=20.0, help="up's --duration (s; the mission is 20 s)")
     args = ap.parse_args(argv)
+    if args.up:
+        return main_up(args)
     facts = machine()
     print(machine_line(facts), flush=True)
     out = {"machine": facts, "runs": []}

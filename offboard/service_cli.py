@@ -220,7 +220,8 @@ def result_line(svc, mission: str, controller: str, result) -> str:
     ls = svc.loop.stats()
     return (f"{mission} with {controller}: {'completed' if result.completed else result.reason}; "
             f"{rms_text(result.rms)}; loop {ls['achieved_hz']:.1f} Hz, "
-            f"jitter p99 {ls['jitter_ms']['p99']:.3f} ms, {ls['missed_deadlines']} missed, {svc.waits} periods "
+            f"jitter p99 {ls['jitter_ms']['p99']:.3f} ms, {ls['missed_deadlines']} missed of {ls['ticks']} periods, "
+            f"{svc.waits} periods "
             f"waited for their measurement, {svc.repeats} went without, {svc.input_corrections} applied-input "
             f"corrections{refusals_text(svc)}; hovering, Ctrl-C lands and stops")
 
