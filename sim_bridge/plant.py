@@ -19,6 +19,7 @@ import numpy as np
 
 from offboard.model.dynamics import accel_into
 from offboard.model.mixer import Mixer
+from offboard.model.parallel import chunk_bounds
 from offboard.model.vehicle import Vehicle
 
 TWO_PI = 2.0 * math.pi
@@ -79,11 +80,8 @@ def rk4_rows(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, lo,
 @numba.njit(cache=True, parallel=True)
 def rk4_parallel(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, chunks):
     """rk4_rows with the vehicles spread over `chunks` threads (large batches)."""
-    n = S.shape[0]
-    size = (n + chunks - 1) // chunks
     for c in numba.prange(chunks):
-        lo = c * size
-        hi = min(n, lo + size)
+        lo, hi = chunk_bounds(c, S.shape[0], chunks)
         if lo < hi:
             rk4_rows(S, U, WR, P, WIND, U_SINE, SN, ACC_COS, CS, ACC_CONST, h, nsub, lo, hi)
 

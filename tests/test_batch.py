@@ -223,7 +223,8 @@ def test_threaded_stack_rows_equal_the_serial_kernel_bit_for_bit(monkeypatch):
     n = sliding.PARALLEL_THRESHOLD + 44
     v = rolling_spider()
     rng = np.random.default_rng(4)
-    truths = [v.scaled(mass=m, inertia=i) for m, i in zip(rng.uniform(0.8, 1.2, n), rng.uniform(0.8, 1.2, n))]
+    masses, inertias = rng.uniform(0.8, 1.2, n), rng.uniform(0.8, 1.2, n)
+    truths = [v.scaled(mass=m, inertia=i) for m, i in zip(masses, inertias, strict=True)]
     kw = dict(truths=truths, delay=rng.choice([0.0, 0.005, 0.01], n), perturbations=(thesis_sine(),), threads=1)
     threaded = simulate_batch(make_controller(STACK), Circle(), 0.5, **kw)
     monkeypatch.setattr(sliding, "PARALLEL_THRESHOLD", n + 1)

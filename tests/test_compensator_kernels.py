@@ -42,6 +42,16 @@ def oracle_gamma(acceleration, inputs, h, X, Xdot, interval, acc):
     return a - prev.F - gu
 
 
+def oracle_interval(t, prev):
+    dt = t - prev.t
+    return dt if dt > 0 and abs(dt - DT) > 0.25 * DT else DT
+
+
+def oracle_needs(acceleration):
+    """Records the acceleration needs before Gamma(t - tau) exists."""
+    return {"printed": 3, "position": 2}.get(acceleration, 1)
+
+
 class OracleFilter:
     def __init__(self, cutoff_hz):
         self.cutoff_hz = cutoff_hz
@@ -110,13 +120,10 @@ def test_hpc_period_equals_its_numpy_form_bit_for_bit(kw, n):
     for rec, X, Xdot, t, acc in _periods(rng, n, 40, blowup_at=25):
         a = acc if opts["acceleration"] == "imu" else None
         got = comp.estimate(t, X, Xdot, a)
-        need = {"printed": 3, "position": 2}.get(opts["acceleration"], 1)
-        if len(hist) < need or ff_meas is None:
+        if len(hist) < oracle_needs(opts["acceleration"]) or ff_meas is None:
             want = np.zeros(X.shape)
         else:
-            prev = hist[-1]
-            dt = t - prev.t
-            interval = dt if dt > 0 and abs(dt - DT) > 0.25 * DT else DT
+            interval = oracle_interval(t, hist[-1])
             g = filt(oracle_gamma(opts["acceleration"], opts["inputs"], hist, X, Xdot, interval, a))
             zero = np.zeros(X.shape)
             primed = state is not None
@@ -158,14 +165,11 @@ def test_tluc_period_equals_its_numpy_form_bit_for_bit(kw):
     hist, e1p, e2p, ran = [], None, None, 0
     for rec, X, Xdot, t, _ in _periods(rng, 3, 40, blowup_at=25):
         got = comp.estimate(t, X, Xdot)
-        need = {"printed": 3, "position": 2}.get(opts["acceleration"], 1)
-        if len(hist) < need:
+        if len(hist) < oracle_needs(opts["acceleration"]):
             want = np.zeros(X.shape)
         else:
-            prev = hist[-1]
-            dt = t - prev.t
-            interval = dt if dt > 0 and abs(dt - DT) > 0.25 * DT else DT
-            g = filt(oracle_gamma(opts["acceleration"], opts["inputs"], hist, X, Xdot, interval, None))
+            g = filt(oracle_gamma(opts["acceleration"], opts["inputs"], hist, X, Xdot, oracle_interval(t, hist[-1]),
+                                  None))
             p1, p2 = e1p is not None, e2p is not None
             zero = np.zeros(X.shape)
             e1, e2, e3 = oracle_tluc_loops(g, e1p if p1 else zero, e2p if p2 else zero, comp.n_loops, p1, p2)
@@ -194,12 +198,8 @@ def test_tde_period_equals_its_numpy_form_for_a_single_vehicle(acceleration):
         a = acc[0] if acceleration == "imu" else None
         got = comp.estimate(t, X[0], Xdot[0], a)
         assert got.shape == (6,)
-        need = {"printed": 3, "position": 2}.get(acceleration, 1)
-        if len(hist) >= need:
-            prev = hist[-1]
-            dt = t - prev.t
-            interval = dt if dt > 0 and abs(dt - DT) > 0.25 * DT else DT
-            want = oracle_gamma(acceleration, "applied", hist, X[0], Xdot[0], interval, a)
+        if len(hist) >= oracle_needs(acceleration):
+            want = oracle_gamma(acceleration, "applied", hist, X[0], Xdot[0], oracle_interval(t, hist[-1]), a)
             assert np.array_equal(got, want)
         else:
             assert not got.any()

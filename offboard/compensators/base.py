@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -41,6 +42,15 @@ def channel_mask(channels) -> tuple[np.ndarray, bool]:
     if mask.shape != (6,) or not np.all(np.isfinite(mask)):
         raise ValueError("channels must be six numbers over [phi, theta, psi, x, y, z]")
     return mask, bool(np.all(mask == 1.0))
+
+
+@numba.njit(cache=True, inline="always")
+def masked_loops(a, b, c, mask_c, all_channels):
+    """A compensator's three loop values on one channel with the channel mask applied, and their sum (the estimate:
+    HPC 3.16, TLUC 4.10)."""
+    if not all_channels:
+        a, b, c = a * mask_c, b * mask_c, c * mask_c
+    return a, b, c, a + b + c
 
 
 class Compensator:

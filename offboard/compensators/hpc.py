@@ -49,7 +49,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from offboard.compensators.base import Compensator, StepRecord, channel_mask
+from offboard.compensators.base import Compensator, StepRecord, channel_mask, masked_loops
 from offboard.compensators.tde import DelayedPerturbation, MeasurementFilter, rows
 from offboard.model.dynamics import feedforward_into, omega_rows
 
@@ -134,9 +134,7 @@ def hpc_estimate_into(g, ff_meas, ff_prev, sm_prev, total_prev, primed, fb_delay
             sp = sm_prev[i, c] if primed else 0.0
             tp = total_prev[i, c] if primed else 0.0
             ff, fb, sm = hpc_channel(g[i, c], ff_meas[i, c], fp, sp, tp, fb_delayed, smpc_code, sm_step, primed)
-            if not all_channels:
-                ff, fb, sm = ff * mask[c], fb * mask[c], sm * mask[c]
-            total = ff + fb + sm                                           # (3.16)
+            ff, fb, sm, total = masked_loops(ff, fb, sm, mask[c], all_channels)      # (3.16)
             if not np.isfinite(total):
                 bad = True
             out[0, i, c], out[1, i, c], out[2, i, c], out[3, i, c] = ff, fb, sm, total

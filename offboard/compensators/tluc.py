@@ -31,7 +31,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from offboard.compensators.base import Compensator, StepRecord, channel_mask
+from offboard.compensators.base import Compensator, StepRecord, channel_mask, masked_loops
 from offboard.compensators.hpc import FORM_DEFAULT, SOUND_FILTER_HZ, resolve_filter_hz
 from offboard.compensators.tde import DelayedPerturbation, MeasurementFilter, rows
 
@@ -83,9 +83,7 @@ def tluc_estimate_into(g, eta1_prev, eta2_prev, loops, primed1, primed2, mask, a
         for c in range(6):
             e1, e2, e3 = tluc_channel(g[i, c], eta1_prev[i, c] if primed1 else 0.0,
                                       eta2_prev[i, c] if primed2 else 0.0, loops, primed1, primed2)
-            if not all_channels:
-                e1, e2, e3 = e1 * mask[c], e2 * mask[c], e3 * mask[c]
-            total = e1 + e2 + e3                                                 # (4.10)
+            e1, e2, e3, total = masked_loops(e1, e2, e3, mask[c], all_channels)       # (4.10)
             if not np.isfinite(total):
                 bad = True
             out[0, i, c], out[1, i, c], out[2, i, c], out[3, i, c] = e1, e2, e3, total

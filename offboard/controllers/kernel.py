@@ -23,6 +23,7 @@ from offboard.controllers.laws import (
 )
 from offboard.model.dynamics import fg_into
 from offboard.model.mixer import allocate
+from offboard.model.parallel import chunk_bounds
 
 # per-channel gain table columns (gains[c, G_*]) and configuration columns (cfg[c, C_*])
 G_LAM, G_BETA0, G_EPS, G_K, G_K2, G_DELTA0, G_ALPHA, G_P, G_WIDTH = range(9)
@@ -144,11 +145,8 @@ def stack_step_parallel(chunks, X, Xdot, omega_r_prev, params, F, G, gamma, pos_
                         omega, omega_r, U_model, limited, saturated, nonfinite, att_raw):
     """stack_step with the vehicles spread over `chunks` threads: each row is computed as the serial kernel
     computes it (a row's numbers do not depend on the others), the chunks in parallel."""
-    n = X.shape[0]
-    size = (n + chunks - 1) // chunks
     for c in numba.prange(chunks):
-        lo = c * size
-        hi = min(n, lo + size)
+        lo, hi = chunk_bounds(c, X.shape[0], chunks)
         if lo < hi:
             stack_step(X[lo:hi], Xdot[lo:hi], omega_r_prev[lo:hi], params, F[lo:hi], G[lo:hi], gamma[lo:hi], pos_d,
                        vel_d, acc_d, yaw, yaw_rate, yaw_acc, cfg, gains, position_law, deriv_mode, omega_f, filt_a,
