@@ -216,15 +216,21 @@ class TimeDelayEstimator(Compensator):
                  inputs: str = "applied", channels=(1, 1, 1, 1, 1, 1)):
         super().__init__(params, dt)
         self.delayed = DelayedPerturbation(acceleration, inputs, dt)
-        self.mask, _ = channel_mask(channels)
+        self.mask, self._all_channels = channel_mask(channels)
 
     def reset(self) -> None:
         super().reset()
         self.delayed.reset()
 
     def estimate(self, t, X, Xdot, acc=None):
-        g = self.delayed.gamma(X, Xdot, t, acc)
-        est = np.zeros(np.shape(X)) if g is None else g * self.mask
+        X = np.asarray(X, float)
+        g = self.delayed.gamma_rows(rows(X), rows(np.asarray(Xdot, float)), t, acc, None)
+        if g is None:
+            est = np.zeros(X.shape)
+        else:
+            est = g if self._all_channels else g * self.mask     # (5.16); all channels: the multiply by 1 skipped
+            if X.ndim != 2:
+                est = est.reshape(X.shape)
         self._signals = {"total": est, "tde": est}
         return est
 
