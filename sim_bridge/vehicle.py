@@ -722,7 +722,7 @@ class SimVehicle:
                 self.say(CRITICAL, f"Mission item {seq}: {exc}"[:100])
                 self._mission_abort()
                 return
-            if not np.all(np.isfinite(target)) or float(np.linalg.norm(target[0:2])) > MAX_DISTANCE:
+            if not np.isfinite(target).all() or float(np.linalg.norm(target[0:2])) > MAX_DISTANCE:
                 self.say(CRITICAL, f"Mission item {seq}: target out of range, holding")
                 self._mission_abort()
                 return
@@ -1068,7 +1068,7 @@ class SimVehicle:
         if self.mode == Mode.MISSION and self._ms.get("phase") == "wait_arm" and self.armed:
             self._mission_begin(self._ms.get("seq", 0))
         u = self._control()
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             u = np.zeros(4)
         self.u = u
         u = self._motor_lag(u)
@@ -1093,7 +1093,7 @@ class SimVehicle:
 
     def _ground(self, lift: float) -> None:
         s = self.truth
-        if not np.all(np.isfinite(s)):
+        if not np.isfinite(s).all():
             return
         impact = 0.0
         if s[5] > 0.0:
@@ -1132,7 +1132,7 @@ class SimVehicle:
     def _check_crash(self) -> None:
         s = self.truth
         cause = ""
-        if not np.all(np.isfinite(s)):
+        if not np.isfinite(s).all():
             cause = "non-finite state"
         elif abs(s[1]) > MAX_PITCH:
             cause = f"pitch {math.degrees(s[1]):.0f} deg"
@@ -1141,7 +1141,7 @@ class SimVehicle:
         if not cause:
             return
         self.crashes += 1
-        xy = s[3:5].copy() if np.all(np.isfinite(s[3:5])) and float(np.linalg.norm(s[3:5])) < MAX_DISTANCE \
+        xy = s[3:5].copy() if np.isfinite(s[3:5]).all() and float(np.linalg.norm(s[3:5])) < MAX_DISTANCE \
             else np.zeros(2)
         psi = float(wrap_angle(s[2])) if math.isfinite(s[2]) else 0.0
         s[:] = 0.0
@@ -1161,13 +1161,13 @@ class SimVehicle:
         X, Xd = self.pset.measurement(self.plant.X, self.plant.Xdot)
         X = np.asarray(X, float).reshape(-1)
         Xd = np.asarray(Xd, float).reshape(-1)
-        if np.all(np.isfinite(X)) and np.all(np.isfinite(Xd)):
+        if np.isfinite(X).all() and np.isfinite(Xd).all():
             X, Xd = self._estimator_lag(X, Xd)
             self.X, self.Xdot = X.copy(), Xd.copy()
         self._rates_cache = None
         self._quat_cache = None
         f = self.pset.accel_measurement(self.specific_force())
-        self.imu_accel = f if np.all(np.isfinite(f)) else self.imu_accel
+        self.imu_accel = f if np.isfinite(f).all() else self.imu_accel
 
     def _estimator_lag(self, X: np.ndarray, Xd: np.ndarray):
         """SIM_EST_TC: the state the vehicle publishes (and flies on) follows the measured one through a

@@ -48,6 +48,8 @@ def euler_rates_to_body(angles: np.ndarray, euler_rates: np.ndarray) -> np.ndarr
     p = dphi - dpsi * sth
     q = dth * cph + dpsi * sph * cth
     r = -dth * sph + dpsi * cph * cth
+    if np.ndim(p) == 0:
+        return np.array([p, q, r])       # one vehicle's (3,): np.stack's machinery costs more than the arithmetic
     return np.stack([p, q, r], axis=-1)
 
 

@@ -91,7 +91,7 @@ class SetpointReport:
 
 
 def _finite(*arrays) -> bool:
-    return all(np.all(np.isfinite(np.asarray(a, float))) for a in arrays)
+    return all(np.isfinite(np.asarray(a, float)).all() for a in arrays)
 
 
 def _param(params: Mapping[str, float], name: str) -> float:
@@ -218,7 +218,7 @@ class TorqueAdapter(Adapter):
     def __init__(self, thrust_max: float, torque_max, **kw):
         super().__init__(**kw)
         lim = np.array([float(thrust_max), *np.asarray(torque_max, float).reshape(3)])
-        if not (np.all(np.isfinite(lim)) and np.all(lim > 0)):
+        if not (np.isfinite(lim).all() and np.all(lim > 0)):
             raise AdapterConfigError(f"actuator limits must be positive and finite (got {lim.tolist()})")
         self.limits = lim                       # [u1,max, u2,max, u3,max, u4,max]
         self._lim = tuple(float(x) for x in lim)

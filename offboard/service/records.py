@@ -43,7 +43,7 @@ class RunningRms:
         self.peak = np.zeros(6)
 
     def add(self, E: np.ndarray) -> None:
-        if np.all(np.isfinite(E)):
+        if np.isfinite(E).all():
             self.sq += np.square(E)
             np.maximum(self.peak, np.abs(E), out=self.peak)
             self.n += 1

@@ -75,7 +75,7 @@ class Geofence:
 
     def violation(self, pos) -> str:
         d = np.asarray(pos, float) - self.origin
-        if not np.all(np.isfinite(d)):
+        if not np.isfinite(d).all():
             return "position is not finite"
         if abs(d[0]) > self.xy or abs(d[1]) > self.xy:
             return f"{math.hypot(d[0], d[1]):.1f} m out, beyond the {self.xy:g} m geofence box"
@@ -168,7 +168,7 @@ class Watchdog:
 
     def check_command(self, now: float, cmd, clipped: bool, position_error: float = 0.0) -> Verdict:
         """After the controller: NaN, and saturation while off the path (position_error, m)."""
-        if cmd is None or bool(np.any(cmd.nonfinite)) or not np.all(np.isfinite(cmd.u)):
+        if cmd is None or bool(np.any(cmd.nonfinite)) or not np.isfinite(cmd.u).all():
             self.counts["nonfinite"] += 1
             self.nonfinite_run += 1
             if self.nonfinite_run >= self.config.nonfinite_limit:

@@ -340,7 +340,7 @@ class Telemetry:
         thr = last.get("thrust_setpoint")
         q = [1.0, 0.0, 0.0, 0.0]
         mask = 0
-        if att is not None and np.all(np.isfinite(att)):
+        if att is not None and np.isfinite(att).all():
             from sim_bridge.vehicle import quaternion_from_euler
 
             q = list(quaternion_from_euler(float(att[0]), float(att[1]), float(att[2])))
