@@ -9,6 +9,10 @@ counters), the display samples received per second, this process's CPU (user + s
 second), and per tab what it kept up with: websocket messages received per second (counted by Playwright on
 the page's own connection) and frames the tab rendered per second (requestAnimationFrame callbacks counted in
 the page). Targets (issue 5): scene >= 30 Hz, plots >= 10 Hz with 20 s windows, with three tabs.
+
+And what the tabs cost the vehicle (issue 15 item 7: the page must cost it nothing): over the same window, the
+vehicle's loop (its 200 Hz hover, from the loop topic the page receives) missed deadlines, and the service's
+warnings and failsafes on its events topic (a "state stale" hold is what a starved measurement path shows).
 """
 
 from __future__ import annotations
@@ -42,6 +46,16 @@ def _browser_nice() -> int:
 def cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
+
+
+def vehicle_health(gs, name: str) -> tuple[float, list, object]:
+    """The vehicle's cumulative missed deadlines (its newest loop sample), its events and its status, as the
+    page has them."""
+    v = gs.fleet.get(name)
+    with v.lock:
+        t, vals = v.rings["loop"].ordered()
+        events, status = list(v.events), v.status
+    return (float(vals[-1, 2]) if len(t) else float("nan")), events, status
 
 
 def main(argv=None) -> int:
@@ -79,6 +93,7 @@ def main(argv=None) -> int:
             pages[0].wait_for_timeout(5000)
             for page in pages:
                 page.evaluate(RAF_COUNTER)
+            missed0, events0, _ = vehicle_health(gs, "b1")
             s0, p0, n0, c0, t0 = gs.updates["scene"], gs.updates["plots"], gs.fleet.samples, cpu_s(), time.monotonic()
             w0 = [f[0] for f in frames]
             r0 = [page.evaluate("window.__rafs") for page in pages]
@@ -87,13 +102,18 @@ def main(argv=None) -> int:
             w1 = [f[0] for f in frames]
             r1 = [page.evaluate("window.__rafs") for page in pages]
             clients = len(gs.server.get_clients())
+            missed1, events1, status = vehicle_health(gs, "b1")
             del pages
         dt = t1 - t0
         out = {"tabs": args.tabs, "browser_nice": _browser_nice(), "clients": clients, "duration_s": dt,
                "scene_hz": (s1 - s0) / dt,
                "plots_hz": (p1 - p0) / dt, "samples_per_s": (n1 - n0) / dt, "cpu_cores": (c1 - c0) / dt,
                "tab_ws_msgs_per_s": [(b - a) / dt for a, b in zip(w0, w1, strict=True)],
-               "tab_frames_per_s": [(b - a) / dt for a, b in zip(r0, r1, strict=True)]}
+               "tab_frames_per_s": [(b - a) / dt for a, b in zip(r0, r1, strict=True)],
+               "vehicle_missed_deadlines": missed1 - missed0,
+               "vehicle_events": [f"[{lv}] {m}" for _, lv, m in events1[len(events0):] if lv != "info"]
+               if len(events1) >= len(events0) else [f"[{lv}] {m}" for _, lv, m in events1 if lv != "info"],
+               "vehicle_failsafe": getattr(status, "failsafe", None) or ""}
     finally:
         if gs is not None:
             gs.stop()
@@ -105,6 +125,10 @@ def main(argv=None) -> int:
           f"{out['cpu_cores'] * 100:.0f} % of a core")
     print("per tab: websocket messages/s " + ", ".join(f"{x:.1f}" for x in out["tab_ws_msgs_per_s"])
           + "; frames rendered/s " + ", ".join(f"{x:.1f}" for x in out["tab_frames_per_s"]))
+    warned = out["vehicle_events"]
+    print(f"the vehicle (200 Hz hover) meanwhile: {out['vehicle_missed_deadlines']:.0f} missed deadlines, "
+          f"{len(warned)} warnings{': ' + '; '.join(warned[:5]) if warned else ''}, "
+          f"failsafe {out['vehicle_failsafe'] or 'none'}")
     write_json(args.json, {"machine": facts, **out})
     return 0
 
