@@ -57,7 +57,7 @@ def rows(a: np.ndarray) -> np.ndarray:
 def delayed_gamma_into(code, X, Xdot, X1, X2, X3, Xdot1, F1, G1, u1, G2, u2, interval, tau2, acc, use_acc,
                        filt_mode, filt_b, filt_state, out):
     """Gamma(t - tau) = Xddot(t - tau) - F(t - tau) - G(t - tau) U(t - tau) (3.11 / 4.8 / 5.16) for N vehicles,
-    written into out (N, 6); then the optional MeasurementFilter (hpc.py) in place.
+    written into out (N, 6); then the optional MeasurementFilter (below) in place.
 
     code: ACCELERATION_CODES (see DelayedPerturbation). X, Xdot: the current measurement; X1, X2, X3 the X
     of the last three records (newest first), Xdot1, F1, G1 of the last; u1, u2 the U(t - tau), U(t - 2 tau)
