@@ -28,6 +28,8 @@ from pathlib import Path
 from common import ROOT, machine, machine_line, write_json  # noqa: E402  (puts the project on sys.path)
 from pymavlink.dialects.v20 import common as M  # noqa: E402
 
+from sim_bridge.process import iter_frames  # noqa: E402
+
 ECHO = r"""
 import socket, sys
 from pymavlink.dialects.v20 import common as M
@@ -51,15 +53,6 @@ while True:
 """
 
 
-def split(data: bytes) -> list[bytes]:
-    out, i = [], 0
-    while i < len(data):
-        n = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-        out.append(data[i:i + n])
-        i += n
-    return out
-
-
 def floor(exchanges: int) -> dict:
     child = subprocess.Popen([sys.executable, "-c", ECHO], stdout=subprocess.PIPE, text=True)
     try:
@@ -74,7 +67,7 @@ def floor(exchanges: int) -> dict:
             s.sendto(M.MAVLink_set_actuator_control_target_message(k, 0, 1, 1, [0.1] * 8).pack(mav),
                      ("127.0.0.1", port))
             data = s.recv(4096)
-            for frame in split(data):
+            for _, frame in iter_frames(data):
                 dec.decode(bytearray(frame))
             if k >= 500:
                 times.append(time.perf_counter() - t0)

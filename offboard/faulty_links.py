@@ -41,6 +41,25 @@ def should_fail_safe(case: str) -> bool:
     return any(length > WatchdogConfig.failsafe_after for _, length in outages)
 
 
+def position_error_mm(E: np.ndarray) -> tuple[np.ndarray, float]:
+    """RMS (x, y, z) and the largest |error| of position over a flight's finite tracking errors E (n, 6), in mm
+    (NaN when there are none)."""
+    finite = E[np.all(np.isfinite(E), axis=1)] if len(E) else E
+    if not len(finite):
+        return np.full(3, math.nan), math.nan
+    return np.sqrt(np.mean(finite[:, 3:6] ** 2, axis=0)) * 1e3, float(np.abs(finite[:, 3:6]).max()) * 1e3
+
+
+TABLE_COLUMNS = ("case", "level", "controller", "finished", "RMS x / y / z (mm)", "max (mm)",
+                 "failsafes: service; vehicle", "expected")
+
+
+def table_header(*link: str) -> str:
+    """The markdown header of the faulty-link tables: TABLE_COLUMNS, then `link`'s column names (table_row)."""
+    cols = (*TABLE_COLUMNS, *link)
+    return "| " + " | ".join(cols) + " |\n|" + "---|" * len(cols)
+
+
 def table_row(case: str, level: str, controller: str, finished: str, rms_mm, max_mm: float,
               service_failsafes: list[str], vehicle_failsafes: dict, *link: object) -> str:
     """One markdown row of the faulty-link tables (docs/faulty-links.md), in virtual or real time: the flight, its
@@ -91,15 +110,13 @@ def fly_faulty(case: str, *, level: str = "torque", controller: str = "hpc-erlsm
 
     flight = fly_virtual(controller, "circle", duration=duration, timing=Timing(seed=seed, **CASES[case]),
                          level=level, land=False, rx_filters=(count,), **config)
-    E = flight.log.mission_errors()
-    finite = E[np.all(np.isfinite(E), axis=1)] if len(E) else E
-    rms = np.sqrt(np.mean(finite[:, 3:6] ** 2, axis=0)) * 1e3 if len(finite) else np.full(3, math.nan)
+    rms, max_mm = position_error_mm(flight.log.mission_errors())
     vehicle = flight.world.vehicle
     status = flight.service.status()
     return FaultyFlight(
         case=case, level=level, completed=flight.result.completed, reason=flight.result.reason,
         rms_mm=tuple(round(float(v), 1) for v in rms),
-        max_mm=round(float(np.abs(finite[:, 3:6]).max()) * 1e3, 1) if len(finite) else math.nan,
+        max_mm=round(max_mm, 1),
         service_failsafes=[m for _, _, m in flight.service.events if m.startswith("failsafe:")],
         vehicle_failsafes=dict(vehicle.failsafes),
         vehicle_mode=vehicle.mode.name, crashes=vehicle.crashes,

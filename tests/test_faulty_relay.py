@@ -61,6 +61,12 @@ class _Pair:
             time.sleep(quiet)
         return list(self.got[name])
 
+    def __enter__(self) -> _Pair:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     def close(self):
         self._stop.set()
         for t in self._threads:
@@ -71,8 +77,7 @@ class _Pair:
 
 
 def test_a_clean_relay_carries_every_datagram_both_ways_in_order():
-    p = _Pair()
-    try:
+    with _Pair() as p:
         p.send(200)
         got = p.receive("service")
         assert [k for k, _ in got] == list(range(200))
@@ -81,25 +86,19 @@ def test_a_clean_relay_carries_every_datagram_both_ways_in_order():
         back = p.receive("vehicle")
         assert [k for k, _ in back] == list(range(50))
         assert p.relay.counts["to_service sent"] == 200 and p.relay.counts["to_vehicle sent"] == 50
-    finally:
-        p.close()
 
 
 def test_loss_drops_about_its_share_and_counts_each():
-    p = _Pair(loss=0.10, seed=3)
-    try:
+    with _Pair(loss=0.10, seed=3) as p:
         p.send(2000, gap=0.0002)
         got = p.receive("service")
         lost = p.relay.counts["to_service lost"]
         assert 140 <= lost <= 260                            # binomial(2000, 0.1): mean 200, sd 13.4
         assert len(got) == 2000 - lost == p.relay.counts["to_service sent"]
-    finally:
-        p.close()
 
 
 def test_delay_with_jitter_holds_each_datagram_and_lets_them_overtake():
-    p = _Pair(delay=0.015, jitter=0.010, seed=1)
-    try:
+    with _Pair(delay=0.015, jitter=0.010, seed=1) as p:
         sent = p.send(300, gap=0.001)
         got = p.receive("service")
         assert sorted(k for k, _ in got) == list(range(300))
@@ -107,25 +106,19 @@ def test_delay_with_jitter_holds_each_datagram_and_lets_them_overtake():
         assert min(held) >= 0.0148 and sorted(held)[len(held) // 2] < 0.030
         order = [k for k, _ in got]
         assert order != sorted(order)                         # 1 ms apart with 10 ms of jitter: some overtook
-    finally:
-        p.close()
 
 
 def test_reorder_sends_its_share_at_once_past_the_delayed_ones():
-    p = _Pair(delay=0.010, reorder=0.25, seed=2)
-    try:
+    with _Pair(delay=0.010, reorder=0.25, seed=2) as p:
         sent = p.send(400, gap=0.0005)
         got = p.receive("service")
         fast = [k for k, t in got if t - sent[k] < 0.005]
         assert abs(len(fast) - p.relay.counts["to_service reordered"]) <= 5
         assert 60 <= len(fast) <= 140                         # binomial(400, 0.25): mean 100, sd 8.7
-    finally:
-        p.close()
 
 
 def test_an_outage_passes_nothing_from_its_start_for_its_length_after_mark():
-    p = _Pair(outages=((0.2, 0.3),))
-    try:
+    with _Pair(outages=((0.2, 0.3),)) as p:
         p.relay.mark()
         t0 = time.monotonic()
         sent = p.send(80, gap=0.01)                           # 0.8 s of datagrams, one every 10 ms
@@ -134,8 +127,6 @@ def test_an_outage_passes_nothing_from_its_start_for_its_length_after_mark():
         assert got.isdisjoint(cut) and len(cut) >= 20
         assert got == set(range(80)) - cut or len(set(range(80)) - cut - got) <= 2   # edges within a tick
         assert p.relay.counts["to_service outage"] == 80 - len(got)
-    finally:
-        p.close()
 
 
 def test_bad_faults_are_refused():

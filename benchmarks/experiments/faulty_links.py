@@ -19,10 +19,11 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from itertools import product
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from offboard.faulty_links import CASES, fly_faulty, table_row  # noqa: E402
+from offboard.faulty_links import CASES, fly_faulty, table_header, table_row  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -31,19 +32,14 @@ def main(argv=None) -> int:
     ap.add_argument("--levels", default="torque,attitude")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
-    print("| case | level | controller | finished | RMS x / y / z (mm) | max (mm) | failsafes: service; vehicle "
-          "| expected | link: lost, reordered | refused out of order |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(table_header("link: lost, reordered", "refused out of order"))
     t0 = time.monotonic()
-    for case in CASES:
-        for level in args.levels.split(","):
-            for controller in args.controllers.split(","):
-                r = fly_faulty(case, level=level, controller=controller, seed=args.seed)
-                lost = r.counts.get("link_lost", 0) + r.counts.get("outage_lost", 0)
-                print(table_row(case, level, controller, "yes" if r.completed else "no", r.rms_mm, r.max_mm,
-                                r.service_failsafes, r.vehicle_failsafes,
-                                f"{lost}, {r.counts.get('link_reordered', 0)}", r.refused.get("out of order", 0)),
-                      flush=True)
+    for case, level, controller in product(CASES, args.levels.split(","), args.controllers.split(",")):
+        r = fly_faulty(case, level=level, controller=controller, seed=args.seed)
+        lost = r.counts.get("link_lost", 0) + r.counts.get("outage_lost", 0)
+        print(table_row(case, level, controller, "yes" if r.completed else "no", r.rms_mm, r.max_mm,
+                        r.service_failsafes, r.vehicle_failsafes, f"{lost}, {r.counts.get('link_reordered', 0)}",
+                        r.refused.get("out of order", 0)), flush=True)
     print(f"\n{time.monotonic() - t0:.0f} s of wall time")
     return 0
 

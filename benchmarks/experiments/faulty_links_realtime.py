@@ -18,14 +18,13 @@ import argparse
 import sys
 import tempfile
 import time
+from itertools import product
 from pathlib import Path
-
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from common import machine, machine_line  # noqa: E402  (puts the project on sys.path)
 
-from offboard.faulty_links import CASES, table_row  # noqa: E402
+from offboard.faulty_links import CASES, position_error_mm, table_header, table_row  # noqa: E402
 from offboard.faulty_relay import relay_for  # noqa: E402
 from offboard.service import OffboardService, ServiceConfig  # noqa: E402
 from sim_bridge.process import SimProcess, free_port  # noqa: E402
@@ -61,11 +60,9 @@ def fly(case: str, level: str, controller: str, seed: int) -> dict:
             sim.stop()
             relay.close()
         stats = (sim.stats() or [{}])[0]
-    finite = E[np.all(np.isfinite(E), axis=1)] if len(E) else E
-    rms = np.sqrt(np.mean(finite[:, 3:6] ** 2, axis=0)) * 1e3 if len(finite) else np.full(3, np.nan)
+    rms, max_mm = position_error_mm(E)
     return {"case": case, "level": level, "controller": controller, "completed": outcome == "done",
-            "outcome": outcome, "rms_mm": [round(float(v), 1) for v in rms],
-            "max_mm": round(float(np.abs(finite[:, 3:6]).max()) * 1e3, 1) if len(finite) else float("nan"),
+            "outcome": outcome, "rms_mm": [round(float(v), 1) for v in rms], "max_mm": round(max_mm, 1),
             "service_failsafes": [m for m in events if m.startswith("failsafe:")],
             "vehicle_failsafes": stats.get("failsafes", {}), "relay": dict(relay.counts)}
 
@@ -82,21 +79,17 @@ def main(argv=None) -> int:
         if c not in CASES:
             ap.error(f"unknown case {c!r}")
     print(machine_line(machine()), flush=True)
-    print("| case | level | controller | finished | RMS x / y / z (mm) | max (mm) | failsafes: service; vehicle "
-          "| expected | relay: lost + outage, reordered, sent (both ways) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(table_header("relay: lost + outage, reordered, sent (both ways)"))
     t0 = time.monotonic()
-    for case in cases:
-        for level in args.levels.split(","):
-            for controller in args.controllers.split(","):
-                r = fly(case, level, controller, args.seed)
-                k = r["relay"]
-                lost = sum(v for n, v in k.items() if n.endswith((" lost", " outage")))
-                sent = sum(v for n, v in k.items() if n.endswith(" sent"))
-                reord = sum(v for n, v in k.items() if n.endswith(" reordered"))
-                print(table_row(case, level, controller, "yes" if r["completed"] else "no: " + r["outcome"],
-                                r["rms_mm"], r["max_mm"], r["service_failsafes"], r["vehicle_failsafes"],
-                                f"{lost}, {reord}, {sent}"), flush=True)
+    for case, level, controller in product(cases, args.levels.split(","), args.controllers.split(",")):
+        r = fly(case, level, controller, args.seed)
+        k = r["relay"]
+        lost = sum(v for n, v in k.items() if n.endswith((" lost", " outage")))
+        sent = sum(v for n, v in k.items() if n.endswith(" sent"))
+        reord = sum(v for n, v in k.items() if n.endswith(" reordered"))
+        print(table_row(case, level, controller, "yes" if r["completed"] else "no: " + r["outcome"], r["rms_mm"],
+                        r["max_mm"], r["service_failsafes"], r["vehicle_failsafes"], f"{lost}, {reord}, {sent}"),
+              flush=True)
     print(f"\n{time.monotonic() - t0:.0f} s of wall time")
     return 0
 

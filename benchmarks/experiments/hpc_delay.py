@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from offboard.faulty_links import position_error_mm  # noqa: E402
 from offboard.virtual import Timing, fly_virtual  # noqa: E402
 
 SINE = {"SIM_SINE_FRAC": 0.05, "SIM_SINE_HZ": 1.0}
@@ -25,9 +26,7 @@ STACKS = (("erlsm", {}), ("hpc-erlsm", {}), ("hpc-erlsm", {"filter_hz": 5.0}), (
 def flight(stack: str, options: dict, level: str, delay: bool, sine: bool) -> tuple[bool, np.ndarray]:
     f = fly_virtual(stack, "circle", duration=10.0, timing=Timing(**DELAY) if delay else None, level=level,
                     land=False, controller_options=dict(options), params=SINE if sine else None)
-    E = f.log.mission_errors()
-    finite = E[np.all(np.isfinite(E), axis=1)]
-    return f.result.completed, np.sqrt(np.mean(finite[:, 3:6] ** 2, axis=0)) * 1e3
+    return f.result.completed, position_error_mm(f.log.mission_errors())[0]
 
 
 def main() -> int:

@@ -95,12 +95,6 @@ def hpc_channel(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, fb_delayed,
     return ff, fb, sm
 
 
-@numba.njit(cache=True)
-def _hpc_loops_float(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, fb_delayed, smpc_code, sm_step, sm_primed):
-    return hpc_channel(gamma_delayed, ff_now, ff_prev, sm_prev, total_prev, fb_delayed, smpc_code, sm_step,
-                       sm_primed)
-
-
 def hpc_loops(gamma_delayed: float, ff_now: float, ff_prev: float, sm_prev: float, total_prev: float, *,
               fb_delay: str = "current", smpc: str = "printed", sm_step: float = 1.0, sm_primed: bool = True):
     """One period of the HPC loop arithmetic on one channel (the stability analysis calls it; the compensator runs
@@ -116,8 +110,8 @@ def hpc_loops(gamma_delayed: float, ff_now: float, ff_prev: float, sm_prev: floa
         raise ValueError(f"unknown fb_delay {fb_delay!r}; known: {', '.join(FB_DELAYS)}")
     if smpc not in SMPC_CODES:
         raise ValueError(f"unknown smpc {smpc!r}; known: {', '.join(SMPC_FORMS)}")
-    return _hpc_loops_float(float(gamma_delayed), float(ff_now), float(ff_prev), float(sm_prev), float(total_prev),
-                            fb_delay == "delayed", SMPC_CODES[smpc], float(sm_step), bool(sm_primed))
+    return hpc_channel(float(gamma_delayed), float(ff_now), float(ff_prev), float(sm_prev), float(total_prev),
+                       fb_delay == "delayed", SMPC_CODES[smpc], float(sm_step), bool(sm_primed))
 
 
 @numba.njit(cache=True)

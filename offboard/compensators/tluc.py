@@ -53,11 +53,6 @@ def tluc_channel(gamma_delayed, eta1_prev, eta2_prev, loops, primed1, primed2):
     return eta1, eta2, eta3
 
 
-@numba.njit(cache=True)
-def _tluc_loops_float(gamma_delayed, eta1_prev, eta2_prev, loops, primed1, primed2):
-    return tluc_channel(gamma_delayed, eta1_prev, eta2_prev, loops, primed1, primed2)
-
-
 def tluc_loops(gamma_delayed: float, eta1_prev: float, eta2_prev: float, *, loops: int = 3, primed1: bool = True,
                primed2: bool = True):
     """One period of the TLUC loop arithmetic on one channel (the stability analysis calls it; the compensator
@@ -68,8 +63,8 @@ def tluc_loops(gamma_delayed: float, eta1_prev: float, eta2_prev: float, *, loop
     period after another instead of extrapolating from zeros).
     Returns (eta1, eta2, eta3) as floats.
     """
-    return _tluc_loops_float(float(gamma_delayed), float(eta1_prev), float(eta2_prev), int(loops), bool(primed1),
-                             bool(primed2))
+    return tluc_channel(float(gamma_delayed), float(eta1_prev), float(eta2_prev), int(loops), bool(primed1),
+                        bool(primed2))
 
 
 @numba.njit(cache=True)

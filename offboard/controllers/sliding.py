@@ -40,8 +40,6 @@ from offboard.model.dynamics import virtual_inputs
 from offboard.model.vehicle import Vehicle
 from offboard.types import Command, ReferenceSample, State
 
-_COMP_KEYS: dict[str, str] = {}     # a compensator signal's key in the stack's signals ("comp." + its name)
-
 
 class ChannelLaw:
     """A surface and a reaching law over a group of three channels (position or attitude)."""
@@ -176,7 +174,7 @@ class SlidingModeStack(Controller):
         sig = {"S": S, "reach": R, "gamma_hat": gamma, "Xd_dot": Xd_dot, "Xd_ddot": Xd_ddot,
                "attitude_raw": att_raw}
         for key, val in self.compensator.signals().items():
-            sig[_COMP_KEYS.get(key) or _COMP_KEYS.setdefault(key, f"comp.{key}")] = val
+            sig[f"comp.{key}"] = val
         if single:
             sig = {k: v[0] for k, v in sig.items()}
             self.signals = sig
