@@ -51,7 +51,7 @@ class Recursion:
     smpc: str = "printed"              # HPC (3.15): printed | integral | off
     sm_rate: float = 1.0               # HPC smpc="integral": gain per second
     loops: int = 3                     # TLUC: loops summed in (4.10)
-    filter_hz: float | None = None     # optional low-pass on Gamma(t - tau) (hpc.MeasurementFilter)
+    filter_hz: float | None = None     # optional low-pass on Gamma(t - tau) (tde.MeasurementFilter)
     label: str = ""
 
     def __post_init__(self):

@@ -53,8 +53,6 @@ from offboard.compensators.base import Compensator, StepRecord, channel_mask, ma
 from offboard.compensators.tde import DelayedPerturbation, MeasurementFilter, rows
 from offboard.model.dynamics import feedforward_into, omega_rows
 
-__all__ = ["FB_DELAYS", "FORMS", "HierarchicalCompensator", "MeasurementFilter", "SMPC_FORMS", "hpc_loops"]
-
 FB_DELAYS = ("delayed", "current")
 SMPC_FORMS = ("printed", "integral", "off")
 SOUND_FILTER_HZ = 10.0     # the flown form's MeasurementFilter cutoff (docs/compensator-stability.md, "Timing slips")

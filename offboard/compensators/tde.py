@@ -151,10 +151,10 @@ class DelayedPerturbation:
     def gamma_rows(self, X: np.ndarray, Xdot: np.ndarray, t: float | None, acc, filt: MeasurementFilter | None):
         """gamma() for X, Xdot as (N, 6) float rows (the compensators' per-period path): one compiled pass,
         delayed_gamma_into, with the records' rows (record() keeps them as rows)."""
+        if not self.ready():
+            return None
         h = self.history
         code = ACCELERATION_CODES[self.acceleration]
-        if len(h) < _HISTORY_NEEDED[code]:
-            return None
         prev = h[-1]
         older = h[-2] if len(h) >= 2 else prev
         oldest = h[-3] if len(h) >= 3 else older

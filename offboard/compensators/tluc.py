@@ -35,7 +35,7 @@ from offboard.compensators.base import Compensator, StepRecord, channel_mask, ma
 from offboard.compensators.hpc import FORM_DEFAULT, SOUND_FILTER_HZ, resolve_filter_hz
 from offboard.compensators.tde import DelayedPerturbation, MeasurementFilter, rows
 
-# The flown form filters Gamma(t - tau) at 10 Hz like the HPC's (hpc.MeasurementFilter): unfiltered, the loops'
+# The flown form filters Gamma(t - tau) at 10 Hz like the HPC's (tde.MeasurementFilter): unfiltered, the loops'
 # extrapolation (4.11)-(4.12) multiplies a one-period error; in real time the switch to tluc-erlsm under the
 # thesis sine went 9 cm and 0.5 m off in 2 of 3 flights, filtered not (docs/compensator-stability.md, "TLUC").
 FORMS = {
