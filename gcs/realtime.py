@@ -63,6 +63,23 @@ def request_realtime(priority: int | None) -> RealtimeResult:
     return RealtimeResult(priority, True, f"real-time scheduling: SCHED_FIFO priority {priority}")
 
 
+PR_SET_TIMERSLACK = 29          # linux/prctl.h
+TIGHT_SLACK_NS = 1              # the kernel's finest: a timed sleep ends at its deadline, not up to 50 us later
+
+
+def tighten_timer_slack() -> bool:
+    """Let the calling thread's timed sleeps end when they are due: Linux rounds an ordinary thread's timeouts up
+    by its timer slack (50 us by default) to batch wake-ups, and a fixed-rate thread would rather busy-wait the
+    rest, holding the GIL its own measurement reader needs. SCHED_FIFO threads have no slack already; this
+    serves the ones that could not get it. Per thread, like request_realtime; False where there is no prctl."""
+    try:
+        import ctypes
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_TIMERSLACK, TIGHT_SLACK_NS, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def current_policy() -> tuple[str, int]:
     """The calling thread's scheduling policy name and priority (for tests and reports)."""
     policy = os.sched_getscheduler(0)

@@ -38,7 +38,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from gcs.dialect import dialect as D
 from gcs.modes import SETPOINT_MESSAGES, decode_custom_mode
-from gcs.realtime import check_priority, request_realtime
+from gcs.realtime import check_priority, request_realtime, tighten_timer_slack
 from offboard.model.vehicle import Vehicle, load_vehicle
 from sim_bridge.mavlink.commands import CommandHandler
 from sim_bridge.mavlink.identity import Identity, ModeError, mode_from_px4
@@ -513,6 +513,7 @@ class VehicleRuntime:
             self._load_window = (now, self.busy_time)
 
     def run(self) -> None:
+        tighten_timer_slack()                      # the select() that waits for the next step ends when it is due
         self.realtime = request_realtime(self.config.realtime_priority)
         try:
             if self.config.lockstep:

@@ -6,8 +6,8 @@
     loop.stats()                               # achieved rate, jitter, missed deadlines, compute per stage
 
 Timing model (docs/offboard-loop.md): deadline_k = t0 + k T with T = 1 / rate, computed from k and never by
-adding periods up, so no drift accumulates. The loop sleeps until shortly before the deadline and spins the
-last `spin` seconds (0.2 ms by default; the spin is bounded by `spin` and never longer), then runs step.
+adding periods up, so no drift accumulates. The loop sleeps until the deadline (its thread's timer slack tightened,
+gcs.realtime) and may spin the last `spin` seconds (none by default; bounded by `spin`, never longer), then runs step.
 Jitter is start_k - deadline_k. A step that ends after the next deadline has missed it: the loop skips to the
 first deadline still in the future and counts the skipped periods (it never runs steps back to back to catch
 up: a control period that is late is better dropped than flown twice with stale state).
@@ -29,9 +29,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gcs.realtime import RealtimeResult, check_priority, request_realtime
+from gcs.realtime import RealtimeResult, check_priority, request_realtime, tighten_timer_slack
 
-DEFAULT_SPIN = 2e-4        # s: the final busy wait before a deadline (bounded by this, never longer)
+# s: the final busy wait before a deadline (bounded by this, never longer). None by default: a spinning thread
+# holds the GIL its measurement reader needs, and at 1 kHz the measurement arrives inside the spin (phase T / 4 before
+# the deadline); with the timer slack tightened a sleep ends 14-16 us late at the median here (p99 41-60 us)
+DEFAULT_SPIN = 0.0
 SLEEP_CHUNK = 0.05         # s: a long sleep is cut into chunks so stop() is seen within this
 
 
@@ -284,6 +287,7 @@ class FixedRateLoop:
         self.error = None
 
         def target():
+            tighten_timer_slack()
             if self.priority is not None:
                 self.realtime = request_realtime(self.priority)
             try:
