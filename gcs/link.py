@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 from gcs.clock import WALL
 from gcs.dialect import dialect as mavlink2
+from gcs.frames import FRAME, FrameDecoder, cut_frames
 from gcs.realtime import RealtimeResult, check_priority, request_realtime
 from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
 
@@ -531,8 +532,8 @@ class Link:
         else:
             self._t = _Serial(self.url)
         self._mav = M.MAVLink(None, self.sysid, self.compid)
-        self._parser = M.MAVLink(None)           # never signing itself: self.verifier checks (gcs.signing)
-        self._parser.robust_parsing = True
+        self._decoder = FrameDecoder(M)          # never signing itself: self.verifier checks (gcs.signing)
+        self._tail = b""                         # a stream's incomplete frame, until its next bytes
         self.verifier: Verifier | None = None     # signing on: what we receive must be signed with the key
         if signing_key is not None:
             sign_outgoing(self._mav, signing_key)
@@ -830,42 +831,44 @@ class Link:
                 break
 
     def _feed(self, data: bytes, addr=None) -> None:
-        self.counters.rx_bytes += len(data)
+        c = self.counters
+        c.rx_bytes += len(data)
         datagram = getattr(self._t, "datagrams", False)
-        try:
-            msgs = self._parser.parse_buffer(data) or []
-        except Exception:
-            self.counters.rx_bad += 1
-            msgs = []
-        if datagram and self._parser.buf_len() > 0:
-            # a datagram that ends inside a frame (truncated, or junk that looked like a header): over UDP the
-            # rest never comes, and kept it would swallow the start of the next datagram's good frames
-            self.counters.rx_truncated += 1
-            self._reset_parser()
-        for msg in msgs:
-            kind = msg.get_type()
-            if kind == "BAD_DATA":
-                self.counters.rx_bad += 1
+        buf = self._tail + data if self._tail else data
+        pieces, end = cut_frames(buf)
+        if end < len(buf):
+            if datagram:
+                # a datagram that ends inside a frame (truncated, or junk that looked like a header): over UDP the
+                # rest never comes, and kept it would swallow the start of the next datagram's good frames
+                c.rx_truncated += 1
+                self._tail = b""
+            else:
+                self._tail = bytes(buf[end:])      # a stream's frame continues in its next bytes
+        elif self._tail:
+            self._tail = b""
+        decode = self._decoder.decode
+        for kind, frame in pieces:
+            if kind != FRAME:
+                c.rx_bad += 1                      # junk, or unknown incompat flags (pymavlink's BAD_DATA)
                 continue
-            if self.verifier is not None and self.verifier.check(msg.get_msgbuf()):
-                self.counters.rx_unsigned += 1        # unsigned, badly signed or replayed (verifier.refused)
+            try:
+                msg = decode(frame)
+            except Exception:                      # bad CRC, length or payload (pymavlink's BAD_DATA)
+                c.rx_bad += 1
                 continue
-            if kind.startswith("UNKNOWN_"):
+            if self.verifier is not None and self.verifier.check(frame):
+                c.rx_unsigned += 1                 # unsigned, badly signed or replayed (verifier.refused)
+                continue
+            if isinstance(msg, mavlink2.MAVLink_unknown):
                 # an id the dialect has no decoder for: its CRC cannot be checked (no CRC extra), so it is as
                 # likely junk that looked like a frame as a newer message; nothing here could read it
-                self.counters.rx_unknown += 1
+                c.rx_unknown += 1
                 continue
             if addr is not None:
                 self._t.note(msg.get_srcSystem(), addr)
             if self._taps:
-                self._tap(msg.get_msgbuf())
+                self._tap(frame)
             self._dispatch(msg)
-
-    def _reset_parser(self) -> None:
-        p = self._parser
-        p.buf, p.buf_index = bytearray(), 0
-        p.expected_length = M.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
 
     def _dispatch(self, msg) -> None:
         now = self.clock.now()

@@ -25,6 +25,7 @@ import threading
 from dataclasses import asdict, dataclass
 
 from gcs.dialect import dialect as mavlink2
+from gcs.frames import FrameDecoder
 from gcs.signing import REFUSALS as SIGNING_REFUSALS
 from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
 
@@ -112,7 +113,7 @@ class FrameCodec:
         self.counters = counters if counters is not None else DropCounters()
         self._tail = bytearray()          # stream mode: an incomplete frame waiting for more bytes
         self.verifier = verifier          # signing on: what we receive must be signed with the key
-        self._decoder = mavlink2.MAVLink(None)    # never signing itself: the verifier checks (gcs.signing)
+        self._decoder = FrameDecoder(mavlink2)    # never signing itself: the verifier checks (gcs.signing)
         if signing_key is not None:
             self.set_signing_key(signing_key, verifier=verifier)
 
