@@ -17,8 +17,8 @@ tests/test_frames.py holds both to pymavlink on every message type of the dialec
 
 from __future__ import annotations
 
-try:
-    from fastcrc import crc16 as _crc16         # what pymavlink itself uses when installed (it is a dependency)
+try:                                            # what pymavlink itself uses when installed (it is a dependency)
+    from fastcrc import crc16 as _crc16
     _mcrf4xx = _crc16.mcrf4xx
 except ImportError:                             # pragma: no cover - pymavlink requires fastcrc
     _mcrf4xx = None
@@ -145,15 +145,15 @@ class FrameDecoder:
             raise d.MAVError(f"invalid MAVLink prefix '{stx:#x}'")
         end = n - 2 - sig                          # the payload ends, the CRC starts
         if mlen != end - hl:
-            raise d.MAVError("invalid MAVLink message length. Got %u expected %u, msgId=%u headerlen=%u"
-                             % (end - hl, mlen, msgid, hl))
+            raise d.MAVError(f"invalid MAVLink message length. Got {end - hl} expected {mlen}, msgId={msgid} "
+                             f"headerlen={hl}")
         plan = self._plan(msgid)
         if plan is None:
             return d.MAVLink_unknown(msgid, msgbuf)
         crc = msgbuf[end] | msgbuf[end + 1] << 8
         crc2 = self._crc(msgbuf[1:end], plan)
         if crc != crc2 and not d.MAVLINK_IGNORE_CRC:
-            raise d.MAVError("invalid MAVLink CRC in msgID %u 0x%04x should be 0x%04x" % (msgid, crc, crc2))
+            raise d.MAVError(f"invalid MAVLink CRC in msgID {msgid} 0x{crc:04x} should be 0x{crc2:04x}")
         mbuf = msgbuf[hl:end]
         size = plan.size
         if len(mbuf) < size:
