@@ -542,9 +542,10 @@ class Link:
         self._heartbeat_refusal_t = -math.inf
         self._send_lock = threading.Lock()
         self._sub_lock = threading.Lock()
-        self._expectations: list[Expectation] = []
-        self._callbacks: list[_Callback] = []
-        self._filters: list[Callable] = []
+        # tuples, replaced whole under _sub_lock: the reader iterates them per message without a lock or a copy
+        self._expectations: tuple[Expectation, ...] = ()
+        self._callbacks: tuple[_Callback, ...] = ()
+        self._filters: tuple[Callable, ...] = ()
         self._taps: tuple[Callable[[bytes], None], ...] = ()     # replaced whole, read without the lock
         self._collectors: list[TextCollector] = []
         self._chunks: dict[tuple[int, int, int], list] = {}
@@ -609,7 +610,7 @@ class Link:
         manager around the request so the reply cannot be missed, then call wait()."""
         exp = Expectation(self, types, predicate, sysid, compid)
         with self._sub_lock:
-            self._expectations.append(exp)
+            self._expectations = (*self._expectations, exp)
         return exp
 
     def wait(self, types, predicate: Callable | None = None, timeout: float = 1.0, *, sysid: int | None = None):
@@ -621,24 +622,22 @@ class Link:
         """Call callback(msg) on the reader thread for each matching message; returns the unsubscribe function."""
         cb = _Callback(types, callback, sysid)
         with self._sub_lock:
-            self._callbacks.append(cb)
+            self._callbacks = (*self._callbacks, cb)
 
         def unsubscribe() -> None:
             with self._sub_lock:
-                if cb in self._callbacks:
-                    self._callbacks.remove(cb)
+                self._callbacks = tuple(c for c in self._callbacks if c is not cb)
         return unsubscribe
 
     def add_rx_filter(self, fn: Callable) -> Callable[[], None]:
         """fn(msg) -> bool on the reader thread before anything else; False drops the message (counted in
         rx_filtered). For tests that simulate loss, and for a service that must ignore a source."""
         with self._sub_lock:
-            self._filters.append(fn)
+            self._filters = (*self._filters, fn)
 
         def remove() -> None:
             with self._sub_lock:
-                if fn in self._filters:
-                    self._filters.remove(fn)
+                self._filters = tuple(f for f in self._filters if f is not fn)
         return remove
 
     def add_tap(self, fn: Callable[[bytes], None]) -> Callable[[], None]:
@@ -669,8 +668,7 @@ class Link:
 
     def _remove(self, exp: Expectation) -> None:
         with self._sub_lock:
-            if exp in self._expectations:
-                self._expectations.remove(exp)
+            self._expectations = tuple(e for e in self._expectations if e is not exp)
 
     def _remove_texts(self, col: TextCollector) -> None:
         with self._sub_lock:
@@ -873,28 +871,26 @@ class Link:
     def _dispatch(self, msg) -> None:
         now = self.clock.now()
         kind = msg.get_type()
-        with self._sub_lock:
-            filters = list(self._filters)
-        for fn in filters:
+        c = self.counters
+        for fn in self._filters:
             try:
                 if not fn(msg):
                     self.counters.rx_filtered += 1
                     return
             except Exception:
                 self.counters.callback_errors += 1
-        self.counters.rx_messages += 1
-        self.counters.by_type[kind] = self.counters.by_type.get(kind, 0) + 1
+        c.rx_messages += 1
+        c.by_type[kind] = c.by_type.get(kind, 0) + 1
         sid = msg.get_srcSystem()
-        self.counters.by_system[sid] = self.counters.by_system.get(sid, 0) + 1
-        self._latest[(msg.get_srcSystem(), kind)] = msg
+        c.by_system[sid] = c.by_system.get(sid, 0) + 1
+        self._latest[(sid, kind)] = msg
         if kind == "HEARTBEAT":
             self._heartbeat_in(msg, now)
         elif kind == "STATUSTEXT":
             self._statustext(msg, now)
-        with self._sub_lock:
-            exps = [e for e in self._expectations if e.active]
-            cbs = list(self._callbacks)
-        for e in exps:
+        for e in self._expectations:
+            if not e.active:
+                continue
             try:
                 if e.matches(msg):
                     before = e.dropped
@@ -902,7 +898,7 @@ class Link:
                     self.counters.expect_dropped += e.dropped - before
             except Exception:
                 self.counters.callback_errors += 1
-        for cb in cbs:
+        for cb in self._callbacks:
             try:
                 if cb.matches(msg):
                     cb.callback(msg)

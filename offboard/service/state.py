@@ -75,7 +75,14 @@ def counts_text(counts: dict[str, int]) -> str:
 
 
 def implausible(vals, bounds) -> str:
-    """Why a sample is refused: "non-finite", "out of bounds" (a field beyond its bound), or "" if it is plausible."""
+    """Why a sample is refused: "non-finite", "out of bounds" (a field beyond its bound), or "" if it is plausible.
+    Bounds are finite, so one pass clears a plausible sample (NaN and inf fail abs(v) <= b); the reader runs this
+    on four messages a period."""
+    for v, b in zip(vals, bounds, strict=True):
+        if not abs(v) <= b:
+            break
+    else:
+        return ""
     if not _all_finite(vals):
         return "non-finite"
     if any(abs(v) > b for v, b in zip(vals, bounds, strict=True)):
