@@ -91,6 +91,7 @@ class SetpointReport:
 
 
 def _finite(*arrays) -> bool:
+    # ndarray methods, not np.all / np.any: numpy's wrappers cost 2-3 us a call, and these run every period
     return all(np.isfinite(np.asarray(a, float)).all() for a in arrays)
 
 
@@ -176,7 +177,7 @@ class Adapter:
             log.warning("%s: sending a hold setpoint instead of the command: %s", type(self).__name__, reason)
         X, _ = self._state_row(state)
         ts, tc = self.target_system, self.target_component
-        if X is not None and _finite(X) and np.all(np.abs(X[3:6]) < MAX_POSITION):
+        if X is not None and _finite(X) and (np.abs(X[3:6]) < MAX_POSITION).all():
             yaw = math.remainder(float(X[2]), 2.0 * math.pi)
             msg = M.MAVLink_set_position_target_local_ned_message(
                 self.time_boot_ms(), ts, tc, M.MAV_FRAME_LOCAL_NED, MASK_POSITION_HOLD,
@@ -201,8 +202,7 @@ class _Hold(Exception):
 def _need_command(cmd: Command | None) -> Command:
     if cmd is None:
         raise _Hold("no command")
-    nf = np.asarray(cmd.nonfinite)
-    if np.any(nf):
+    if np.asarray(cmd.nonfinite).any():
         raise _Hold("the controller's law was non-finite (its safe command is not flown)")
     return cmd
 
@@ -317,7 +317,7 @@ class PX4AttitudeAdapter(Adapter):
         xd_dot = cmd.signals.get("Xd_dot") if self.rate_feedforward and cmd.signals else None
         if xd_dot is not None:
             r = euler_rates_to_body(att, self._row(xd_dot, 6)[0:3])       # (2.3)
-            if _finite(r) and np.all(np.abs(r) <= MAX_BODY_RATE):
+            if _finite(r) and (np.abs(r) <= MAX_BODY_RATE).all():
                 mask, rates = 0, r
         msg = M.MAVLink_set_attitude_target_message(self.time_boot_ms(), self.target_system, self.target_component,
                                                     mask, [float(x) for x in q], float(rates[0]), float(rates[1]),
@@ -434,7 +434,7 @@ class RateAdapter(PX4AttitudeAdapter):
         if not _finite(u):
             raise _Hold("non-finite thrust/torque command")
         omega, rates, rclip = self.inner.rate_setpoint(u, X, Xd)
-        if not (_finite(rates) and np.all(np.abs(rates) <= MAX_BODY_RATE)):
+        if not (_finite(rates) and (np.abs(rates) <= MAX_BODY_RATE).all()):
             raise _Hold("body-rate setpoint beyond the setpoint limits")
         thrust, tclip = self.thrust(self.collective(cmd))
         msg = M.MAVLink_set_attitude_target_message(self.time_boot_ms(), self.target_system, self.target_component,
@@ -512,8 +512,8 @@ class PositionAdapter(Adapter):
         yaw, yaw_rate = float(np.asarray(ref.yaw).reshape(-1)[0]), float(np.asarray(ref.yaw_rate).reshape(-1)[0])
         if not _finite(pos, vel, acc, yaw, yaw_rate):
             raise _Hold("non-finite reference")
-        if (np.any(np.abs(pos) > MAX_POSITION) or np.any(np.abs(vel) > MAX_VELOCITY)
-                or np.any(np.abs(acc) > MAX_ACCELERATION) or abs(yaw_rate) > MAX_BODY_RATE):
+        if ((np.abs(pos) > MAX_POSITION).any() or (np.abs(vel) > MAX_VELOCITY).any()
+                or (np.abs(acc) > MAX_ACCELERATION).any() or abs(yaw_rate) > MAX_BODY_RATE):
             raise _Hold("reference beyond the setpoint limits")
         yaw = math.remainder(yaw, 2.0 * math.pi)
         msg = M.MAVLink_set_position_target_local_ned_message(

@@ -30,7 +30,7 @@ MIN_TRANSITION = 2.0        # s: the shortest such move
 
 def _finite3(v, what: str) -> np.ndarray:
     a = np.asarray(v, float).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
+    if a.shape != (3,) or not np.isfinite(a).all():
         raise ValueError(f"{what} must be three finite numbers (NED, m), got {v!r}")
     return a
 

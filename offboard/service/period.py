@@ -437,11 +437,11 @@ class ControlPeriod:
         if report is None or not self._sent or abs(report[0] - vt) > REPORT_MATCH_S:
             return
         reported = np.asarray(report[1], np.float32)
-        if np.all(np.abs(reported - self._sent[-1][0]) <= CONTROLS_MATCH):
+        if (np.abs(reported - self._sent[-1][0]) <= CONTROLS_MATCH).all():
             return                              # the last setpoint was applied: the record is right
         u = None
         for controls, u_sent in reversed(self._sent):
-            if u_sent is not None and np.all(np.abs(reported - controls) <= CONTROLS_MATCH):
+            if u_sent is not None and (np.abs(reported - controls) <= CONTROLS_MATCH).all():
                 u = u_sent                      # an earlier setpoint, exactly as the law computed it
                 break
         if u is None:                           # not one of ours (a hold, a clip): the reported controls
@@ -470,7 +470,7 @@ class ControlPeriod:
         if not self.want_records:
             return None
         limits = list(getattr(self.adapter.report, "clipped", ()) or ())
-        if cmd is not None and bool(np.any(cmd.tilt_limited)):
+        if cmd is not None and bool(np.asarray(cmd.tilt_limited).any()):
             limits.append("tilt")
         comp = getattr(getattr(self.controller, "compensator", None), "name", "")
         return PeriodRecord(t, st, ref, cmd, adapter_level(self.adapter), limits, "" if comp == "none" else comp,

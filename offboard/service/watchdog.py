@@ -168,7 +168,8 @@ class Watchdog:
 
     def check_command(self, now: float, cmd, clipped: bool, position_error: float = 0.0) -> Verdict:
         """After the controller: NaN, and saturation while off the path (position_error, m)."""
-        if cmd is None or bool(np.any(cmd.nonfinite)) or not np.isfinite(cmd.u).all():
+        # ndarray methods rather than np.any: numpy's wrapper costs 2-3 us, and this runs every period
+        if cmd is None or bool(np.asarray(cmd.nonfinite).any()) or not np.isfinite(cmd.u).all():
             self.counts["nonfinite"] += 1
             self.nonfinite_run += 1
             if self.nonfinite_run >= self.config.nonfinite_limit:
@@ -176,7 +177,7 @@ class Watchdog:
                                            "in a row")
             return Verdict("hold", "non-finite command")
         self.nonfinite_run = 0
-        if (bool(np.any(cmd.saturated)) or clipped) and not position_error <= self.config.saturation_error:
+        if (bool(np.asarray(cmd.saturated).any()) or clipped) and not position_error <= self.config.saturation_error:
             self.counts["saturated"] += 1
             if self.saturated_since is None:
                 self.saturated_since = now
