@@ -28,14 +28,15 @@ HEADER_V1, HEADER_V2 = 6, 10
 IFLAG_SIGNED = 0x01
 SIGNATURE_LEN = 13
 
-FRAME, JUNK = 0, 1          # the kinds of piece cut_frames returns
+FRAME, JUNK, BAD_FLAGS = 0, 1, 2     # the kinds of piece cut_frames returns
 
 
 def cut_frames(buf) -> tuple[list[tuple[int, bytearray]], int]:
-    """([(FRAME | JUNK, bytearray), ...], end): the pieces pymavlink's robust parser finds in `buf`, in order (a
-    frame; a run of bytes before the next start byte, or a v2 frame with an incompat flag no one knows: its
-    BAD_DATA), and the offset of an incomplete frame at its end (len(buf) when there is none). A frame is cut by
-    its length byte and the signed flag, as pymavlink cuts it; its CRC is the decoder's to check."""
+    """([(kind, bytearray), ...], end): the pieces pymavlink's robust parser finds in `buf`, in order: FRAME; JUNK,
+    a run of bytes before the next start byte; BAD_FLAGS, a v2 frame with an incompat flag no one knows (the last
+    two are pymavlink's BAD_DATA) and the offset of an incomplete frame at its end (len(buf) when there is none).
+    A frame is cut by its length byte and the signed flag, as pymavlink cuts it; its CRC is the decoder's to
+    check. The gcs link and the sim's link both cut their input here."""
     out = []
     i, n = 0, len(buf)
     while i < n:
@@ -56,7 +57,7 @@ def cut_frames(buf) -> tuple[list[tuple[int, bytearray]], int]:
         if n - i < flen:
             break
         # a v2 incompat flag other than "signed": not a frame anyone can read (pymavlink's BAD_DATA, whole frame)
-        kind = JUNK if b == STX_V2 and buf[i + 2] & ~IFLAG_SIGNED else FRAME
+        kind = BAD_FLAGS if b == STX_V2 and buf[i + 2] & ~IFLAG_SIGNED else FRAME
         out.append((kind, bytearray(buf[i:i + flen])))
         i += flen
     return out, i

@@ -847,7 +847,7 @@ class Link:
         decode = self._decoder.decode
         for kind, frame in pieces:
             if kind != FRAME:
-                c.rx_bad += 1                      # junk, or unknown incompat flags (pymavlink's BAD_DATA)
+                c.rx_bad += 1                      # junk or unknown incompat flags (pymavlink's BAD_DATA)
                 continue
             try:
                 msg = decode(frame)

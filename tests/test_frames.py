@@ -9,7 +9,7 @@ import random
 import pytest
 
 from gcs.dialect import dialect as M
-from gcs.frames import FRAME, JUNK, FrameDecoder, cut_frames
+from gcs.frames import BAD_FLAGS, FRAME, JUNK, FrameDecoder, cut_frames
 
 IDS = sorted(M.mavlink_map)
 V1_IDS = [i for i in IDS if i < 256]
@@ -110,8 +110,8 @@ def _our_pieces(buf: bytes) -> tuple[list, int]:
     pieces, end = cut_frames(buf)
     out = []
     for kind, frame in pieces:
-        assert kind in (FRAME, JUNK)
-        if kind == JUNK:
+        assert kind in (FRAME, JUNK, BAD_FLAGS)
+        if kind != FRAME:
             out.append("BAD")
             continue
         try:

@@ -207,6 +207,13 @@ def test_bad_frames_are_counted_and_dropped(make_sim):
     ts_ext = _frame_v2(M.MAVLINK_MSG_ID_TIMESYNC, ts[10:-2].ljust(16, b"\0") + b"\x01\x01",
                        M.MAVLink_timesync_message.crc_extra)
     assert [m.get_type() for m in codec.decode_datagram(ts_ext)] == ["TIMESYNC"]
+    # an incompat flag no one knows: that whole frame is malformed (as pymavlink skips it), the next one decodes
+    flagged = bytearray(short)
+    flagged[2] |= 0x02
+    before = dict(codec.counters.as_dict())
+    assert [m.get_type() for m in codec.decode_datagram(bytes(flagged) + ts)] == ["TIMESYNC"]
+    after = codec.counters.as_dict()
+    assert after["malformed"] - before["malformed"] == 1 and after["bad_prefix"] == before["bad_prefix"]
 
 
 def test_fuzz_nothing_a_client_sends_crashes_the_vehicle(make_sim):

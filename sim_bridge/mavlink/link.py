@@ -25,16 +25,10 @@ import threading
 from dataclasses import asdict, dataclass
 
 from gcs.dialect import dialect as mavlink2
-from gcs.frames import FrameDecoder
+from gcs.frames import BAD_FLAGS, HEADER_V2, JUNK, SIGNATURE_LEN, FrameDecoder, cut_frames
 from gcs.signing import REFUSALS as SIGNING_REFUSALS
 from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
 
-STX_V1 = 0xFE
-STX_V2 = 0xFD
-HEADER_V1 = 6
-HEADER_V2 = 10
-SIGNATURE_LEN = 13
-IFLAG_SIGNED = 0x01
 MAX_FRAME = HEADER_V2 + 255 + 2 + SIGNATURE_LEN
 MAX_DATAGRAM = 65535
 TCP_BUFFER_LIMIT = 1 << 16
@@ -166,37 +160,17 @@ class FrameCodec:
         c = self.counters
         c.bytes += len(data)
         out = []
-        i, n = 0, len(data)
-        while i < n:
-            b = data[i]
-            if b != STX_V2 and b != STX_V1:
-                j = i + 1
-                while j < n and data[j] != STX_V2 and data[j] != STX_V1:
-                    j += 1
+        pieces, end = cut_frames(data)
+        for kind, frame in pieces:
+            if kind == JUNK:
                 c.bad_prefix += 1
-                i = j
-                continue
-            hdr = HEADER_V2 if b == STX_V2 else HEADER_V1
-            if n - i < 3:
-                break
-            plen = data[i + 1]
-            flen = hdr + plen + 2
-            if b == STX_V2:
-                flags = data[i + 2]
-                if flags & ~IFLAG_SIGNED:
-                    c.malformed += 1          # an incompat flag we do not know: not a frame we can read
-                    i += 1
-                    continue
-                if flags & IFLAG_SIGNED:
-                    flen += SIGNATURE_LEN
-            if n - i < flen:
-                break
-            frame = bytearray(data[i:i + flen])
-            i += flen
-            msg = self._decode_frame(frame, b, plen)
-            if msg is not None:
-                out.append(msg)
-        rest = bytes(data[i:n])
+            elif kind == BAD_FLAGS:
+                c.malformed += 1              # an incompat flag we do not know: not a frame we can read
+            else:
+                msg = self._decode_frame(frame, frame[0], frame[1])
+                if msg is not None:
+                    out.append(msg)
+        rest = bytes(data[end:])
         if final and rest:
             c.truncated += 1
             rest = b""
