@@ -250,6 +250,7 @@ class VehicleRuntime:
             "setpoints_ignored": v.offboard.ignored, "commands": dict(self.commands.counts),
             "links": {lk.name: lk.counters.as_dict() for lk in self.links},
             "ports": {lk.name: lk.endpoint.local_port for lk in self.links}, "crashes": v.crashes,
+            "imu_saturated": v.imu_saturated,
             "signing": self.signing_key is not None, "signing_setups": dict(self.signing_setups),
             "failsafes": dict(v.failsafes),
         }

@@ -59,6 +59,10 @@ BAT_EFFICIENCY = 0.5           # electrical -> rotor shaft power
 BAT_AVIONICS_W = 0.3           # W drawn with the rotors stopped
 BAT_R_CELL = 0.03              # ohm of internal resistance per cell
 STATUSTEXT_REJECT_PERIOD = 1.0  # s between two STATUSTEXTs about rejected setpoints
+# m/s^2 per axis: the accelerometer's range (16 g, the ICM-20602 / MPU-6000 class of PX4 and ArduPilot boards).
+# A touchdown stops the vertical speed within one control period (the ground contact is hard), which read
+# -529 m/s^2 at 1 kHz and was refused as implausible; a real IMU saturates, and so does this one (counted)
+ACCEL_RANGE = 16.0 * 9.80665
 
 # MAV_SEVERITY
 EMERGENCY, ALERT, CRITICAL, ERROR, WARNING, NOTICE, INFO, DEBUG = range(8)
@@ -319,6 +323,7 @@ class SimVehicle:
         self.last_setpoint: OnboardSetpoint | None = None
         self.u = np.zeros(4)
         self.crashes = 0
+        self.imu_saturated = 0        # control periods whose accelerometer reading hit ACCEL_RANGE on an axis
         self.X = np.zeros(6)
         self.Xdot = np.zeros(6)
         self.accel = np.zeros(3)
@@ -1167,7 +1172,11 @@ class SimVehicle:
         self._rates_cache = None
         self._quat_cache = None
         f = self.pset.accel_measurement(self.specific_force())
-        self.imu_accel = f if np.isfinite(f).all() else self.imu_accel
+        if np.isfinite(f).all():
+            if (np.abs(f) > ACCEL_RANGE).any():
+                self.imu_saturated += 1
+                f = np.clip(f, -ACCEL_RANGE, ACCEL_RANGE)
+            self.imu_accel = f
 
     def _estimator_lag(self, X: np.ndarray, Xd: np.ndarray):
         """SIM_EST_TC: the state the vehicle publishes (and flies on) follows the measured one through a

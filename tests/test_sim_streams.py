@@ -203,3 +203,21 @@ def test_telemetry_in_flight(make_virtual_sim):
     assert last["VFR_HUD"].throttle > 20
     ss = last["SYS_STATUS"]
     assert 0 <= ss.load <= 1000
+
+
+def test_a_touchdown_saturates_the_accelerometer_at_its_range_and_counts_it():
+    """A touchdown stops the vertical speed within one control period (the ground contact is hard): 1 m/s at 200 Hz
+    is 200 m/s^2 of true deceleration, which a real 16 g IMU cannot report and the service refuses as implausible
+    (offboard.service.state.BOUNDS, 160 m/s^2). The sim's accelerometer saturates at ACCEL_RANGE, and counts it."""
+    from offboard.service.state import BOUNDS, implausible
+    from sim_bridge.vehicle import ACCEL_RANGE, SimVehicle
+
+    v = SimVehicle()
+    v.truth[5], v.truth[11] = -0.0005, 1.0          # 0.5 mm up, falling at 1 m/s, rotors idle
+    v.step()
+    assert v.truth[5] == 0.0 and v.truth[11] == 0.0  # on the ground
+    assert v.imu_saturated == 1
+    assert np.all(np.abs(v.imu_accel) <= ACCEL_RANGE) and v.imu_accel[2] == -ACCEL_RANGE
+    assert implausible(list(v.imu_accel), BOUNDS["imu"]) == ""
+    v.step()                                         # resting: the reading is g again, nothing more counted
+    assert v.imu_saturated == 1 and abs(v.imu_accel[2] + v.description.g) < 1e-9
