@@ -128,9 +128,6 @@ class FixedRateLoop:
         self._stop = threading.Event()
         self._realign: float | None = None
         self.realignments = 0
-        # the deadline the loop waits for, or (during a step) the one its step started at; inf while it is not
-        # running. Other threads read it to stay off the GIL while a period is due (offboard.service.publisher)
-        self.upcoming = math.inf
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.reset_stats()
@@ -229,12 +226,6 @@ class FixedRateLoop:
         return self._run(duration, stop_event, max_ticks, t0)
 
     def _run(self, duration, stop_event, max_ticks, t0=None) -> dict:
-        try:
-            return self._run_grid(duration, stop_event, max_ticks, t0)
-        finally:
-            self.upcoming = math.inf
-
-    def _run_grid(self, duration, stop_event, max_ticks, t0) -> dict:
         clock, period, step = self.clock, self.period, self.step
         now = clock()
         t0 = now if t0 is None else float(t0)
@@ -254,7 +245,6 @@ class FixedRateLoop:
             deadline = t0 + k * period            # absolute: k T from the start, never a running sum
             if deadline >= end_t:
                 break
-            self.upcoming = deadline
             if not self._wait_until(deadline, stop_event):
                 break
             start = clock()

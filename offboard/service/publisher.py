@@ -38,7 +38,6 @@ BACKPRESSURE_S = 2.0         # s of wall time a driven clock's period waits for 
 SESSION_LINGER = 0.2         # s between the last telemetry put and closing the zenoh session
 CLOSE_DRAIN_S = 10.0         # s of wall time close() waits for the telemetry thread to publish what is queued
 PLAN_POINTS = 400            # points of a plan's path on the plan topic
-TURN_LEAD = 0.1              # of a period: before the measurement is due, the telemetry thread leaves the GIL be
 
 
 class Publisher:
@@ -49,9 +48,6 @@ class Publisher:
         self._tlog_last = self._tlog_kept = time.monotonic()
         self._q: deque = deque(maxlen=TELEMETRY_QUEUE)
         self._ready = threading.Event()
-        self._turn = threading.Event()       # set by each queue(): the loop's period has ended
-        self._cost = 1e-4                    # s: a period's telemetry, a running mean (the turn it needs)
-        self.turns_waited = 0                # records the thread held back while a loop period was due
         self.dropped = 0                     # periods whose telemetry was dropped (the worker fell behind)
         self.errors = 0
         self._last_status = -math.inf
@@ -79,32 +75,6 @@ class Publisher:
         self._commands = CommandServer(self._session, cfg.name, command_handlers(self.svc))
 
     # --- from the loop and the actions ------------------------------------------------------------------------
-    def _wait_turn(self) -> None:
-        """Hold the next record back while the real-time loop's period is due (issue 15 item 6). The GIL goes to
-        whichever thread asks, and a thread that holds it keeps it up to the switch interval (0.1 ms) after another
-        asks: at 1 kHz this thread's 0.1-0.2 ms a period, run while the vehicle's measurement was being read or
-        the period computed, made periods late. So it takes its turn in the gap between a period's end (its
-        queue() of the record) and the lead before the next measurement arrives (the loop's phase plus a tenth
-        of a period), when the running mean of a record's cost fits; a driven clock's loop (virtual, lockstep)
-        waits for nothing. Bounded: one period at a time, and never past close()."""
-        svc = self.svc
-        loop = svc.loop
-        if svc.clock.driven or loop is None or not hasattr(loop, "upcoming"):
-            return
-        T = svc.period
-        lead = float(svc.config.phase or 0.0) + TURN_LEAD * T
-        held = False
-        while not self._closed:
-            self._turn.clear()
-            now = time.monotonic()
-            due = loop.upcoming
-            if due == math.inf or now + self._cost < due - lead:
-                break
-            held = True
-            self._turn.wait(T)
-        if held:
-            self.turns_waited += 1
-
     def queue(self, record) -> None:
         """Never blocks a real-time loop: a full queue drops its oldest period (counted). On a driven clock (a
         lockstep or virtual flight, faster than the wall) the loop waits for room instead, up to BACKPRESSURE_S
@@ -119,7 +89,6 @@ class Publisher:
             self.dropped += 1
         q.append(record)
         self._ready.set()
-        self._turn.set()
 
     def event(self, t: float, level: str, message: str) -> None:
         if self.telemetry is None:
@@ -139,8 +108,6 @@ class Publisher:
             self._ready.clear()
             stopping = self._stopping            # read before draining: what was queued before close() goes out
             while q:
-                self._wait_turn()
-                t_rec = time.monotonic()
                 r = q.popleft()
                 try:
                     for topic, payload in period_payloads(r.t, r.state, r.ref, r.cmd, level=r.level, limits=r.limits,
@@ -158,7 +125,6 @@ class Publisher:
                 except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
                     self.errors += 1
                     log.debug("telemetry failed: %s", exc)
-                self._cost += 0.1 * (min(time.monotonic() - t_rec, 0.01) - self._cost)
             try:
                 self.pump_tlog()
             except Exception as exc:  # noqa: BLE001 - telemetry never stops the service
