@@ -17,6 +17,8 @@ tests/test_frames.py holds both to pymavlink on every message type of the dialec
 
 from __future__ import annotations
 
+from gcs.signing import IFLAG_SIGNED, SIGNATURE_LEN
+
 try:                                            # what pymavlink itself uses when installed (it is a dependency)
     from fastcrc import crc16 as _crc16
     _mcrf4xx = _crc16.mcrf4xx
@@ -25,8 +27,6 @@ except ImportError:                             # pragma: no cover - pymavlink r
 
 STX_V1, STX_V2 = 0xFE, 0xFD
 HEADER_V1, HEADER_V2 = 6, 10
-IFLAG_SIGNED = 0x01
-SIGNATURE_LEN = 13
 
 FRAME, JUNK, BAD_FLAGS = 0, 1, 2     # the kinds of piece cut_frames returns
 

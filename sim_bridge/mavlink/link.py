@@ -25,9 +25,9 @@ import threading
 from dataclasses import asdict, dataclass
 
 from gcs.dialect import dialect as mavlink2
-from gcs.frames import BAD_FLAGS, HEADER_V2, JUNK, SIGNATURE_LEN, FrameDecoder, cut_frames
+from gcs.frames import BAD_FLAGS, HEADER_V2, JUNK, FrameDecoder, cut_frames
 from gcs.signing import REFUSALS as SIGNING_REFUSALS
-from gcs.signing import Verifier, keep_timestamp_current, sign_outgoing
+from gcs.signing import SIGNATURE_LEN, Verifier, keep_timestamp_current, sign_outgoing
 
 MAX_FRAME = HEADER_V2 + 255 + 2 + SIGNATURE_LEN
 MAX_DATAGRAM = 65535
@@ -167,7 +167,7 @@ class FrameCodec:
             elif kind == BAD_FLAGS:
                 c.malformed += 1              # an incompat flag we do not know: not a frame we can read
             else:
-                msg = self._decode_frame(frame, frame[0], frame[1])
+                msg = self._decode_frame(frame)
                 if msg is not None:
                     out.append(msg)
         rest = bytes(data[end:])
@@ -176,7 +176,7 @@ class FrameCodec:
             rest = b""
         return out, rest
 
-    def _decode_frame(self, frame: bytearray, stx: int, plen: int):
+    def _decode_frame(self, frame: bytearray):
         c = self.counters
         try:
             msg = self._decoder.decode(frame)
@@ -193,7 +193,7 @@ class FrameCodec:
         if isinstance(msg, mavlink2.MAVLink_unknown):
             c.unknown_id += 1
             return None
-        if plen > _MAX_PAYLOAD.get(msg.id, 255):
+        if frame[1] > _MAX_PAYLOAD.get(msg.id, 255):       # the payload length byte
             c.oversized += 1
             return None
         if self.verifier is not None:
