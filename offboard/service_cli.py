@@ -215,6 +215,14 @@ def refusals_text(svc) -> str:
     return f", {n} measurements refused ({counts_text(refused)})" if n else ""
 
 
+def telemetry_text(svc) -> str:
+    """', N periods' telemetry dropped' when the telemetry thread fell behind the loop (its queue full), else ''."""
+    pub = svc.publisher
+    if pub is None or not (pub.dropped or pub.errors):
+        return ""
+    return f", {pub.dropped} periods' telemetry dropped and {pub.errors} failed to encode"
+
+
 def result_line(svc, mission: str, controller: str, result) -> str:
     """The line `up` (and `offboard --stay`) prints when the first mission is done and the vehicle hovers on."""
     ls = svc.loop.stats()
@@ -223,7 +231,7 @@ def result_line(svc, mission: str, controller: str, result) -> str:
             f"jitter p99 {ls['jitter_ms']['p99']:.3f} ms, {ls['missed_deadlines']} missed of {ls['ticks']} periods, "
             f"{svc.waits} periods "
             f"waited for their measurement, {svc.repeats} went without, {svc.input_corrections} applied-input "
-            f"corrections{refusals_text(svc)}; hovering, Ctrl-C lands and stops")
+            f"corrections{refusals_text(svc)}{telemetry_text(svc)}; hovering, Ctrl-C lands and stops")
 
 
 def _serve_until_stopped(svc) -> None:

@@ -349,6 +349,56 @@ def test_stopping_the_service_makes_the_vehicle_fail_safe():
 
 
 @pytest.mark.realtime
+def test_a_1khz_service_publishes_every_period_over_zenoh(tmp_path):
+    """At 1 kHz against `quadstation sim` in real time, every period the loop records reaches zenoh: nothing
+    dropped from the telemetry queue (a telemetry thread that starves drops there: a since-reverted change
+    dropped 33,243 of 20 s of 1 kHz periods and every other test passed), nothing failed to encode, and a
+    subscriber in another session receives each state sample once, in order. The subscriber keeps raw bytes and
+    decodes them after the flight, so it costs the loop little. Missed deadlines are not judged here (speed lives
+    in benchmarks/bench_offboard_loop.py)."""
+    from gcs.telemetry.schemas import decode
+    from offboard.service_cli import sim_rate
+
+    sim, port = start_offboard_sim(tmp_path, *sim_rate(1000.0), tag="sim-1khz")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", rate=1000.0, name="k1",
+                        zenoh_listen=endpoint)
+    svc = OffboardService(cfg)
+    raw: list = []
+    session = sub = None
+    try:
+        svc.start()
+        session = open_session("peer", connect=endpoint)
+        sub = session.declare_subscriber("quad/k1/state", lambda s: raw.append(s.payload.to_bytes()))
+        end = time.monotonic() + 10.0
+        while not svc.publisher.telemetry.matching("state") and time.monotonic() < end:
+            time.sleep(0.01)
+        before = svc.publisher.telemetry.published["state"]     # published before zenoh told of the subscriber
+        r = fly_mission(svc, "hover", duration=3.0, say=lambda m: None)
+        ticks, repeats = svc.loop.ticks, svc.repeats
+    finally:
+        svc.close()                                     # drains the telemetry queue before it returns
+        sim.stop()
+    published = svc.publisher.telemetry.published["state"]
+    end = time.monotonic() + 5.0
+    while len(raw) < published and time.monotonic() < end:
+        time.sleep(0.05)
+    if sub is not None:
+        sub.undeclare()
+    if session is not None:
+        session.close()
+    print(f"\n1 kHz hover: {ticks} periods, {repeats} repeated, {published} state samples published ({before} before "
+          f"the subscriber matched), {len(raw)} received, {svc.publisher.dropped} dropped")
+    assert r.completed, r.reason
+    assert svc.publisher.dropped == 0 and svc.publisher.errors == 0
+    assert ticks > 8000                                 # about 10 s of 1 kHz periods flown (takeoff, hover, land)
+    assert published >= 0.9 * (ticks - repeats), (published, ticks, repeats)   # a repeated period has no record
+    assert published - before <= len(raw) <= published, (len(raw), published, before)
+    t = np.array([decode("quad/k1/state", b).t for b in raw])
+    assert np.all(np.diff(t) > 0)                       # each once, in order
+
+
+@pytest.mark.realtime
 def test_sigterm_lands_the_vehicle_and_exits_143(tmp_path):
     sim, port = start_offboard_sim(tmp_path, tag="sim-sigterm")
     res = tmp_path / "res.json"
