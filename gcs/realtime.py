@@ -23,6 +23,7 @@ MIN_PRIORITY, MAX_PRIORITY = 1, 99
 # below the kernel's own threaded interrupt handlers (50 on PREEMPT_RT), the vehicle above the loop that serves it
 SIM_PRIORITY = 30
 LOOP_PRIORITY = 20
+HELPER_BELOW_LOOP = 1           # a thread that serves the loop and takes its GIL runs this far below it
 
 
 @dataclass(frozen=True)
@@ -61,6 +62,22 @@ def request_realtime(priority: int | None) -> RealtimeResult:
     except OSError as exc:
         return RealtimeResult(priority, False, f"normal scheduling: SCHED_FIFO {priority} refused ({exc})")
     return RealtimeResult(priority, True, f"real-time scheduling: SCHED_FIFO priority {priority}")
+
+
+def helper_priority(loop_priority: int | None) -> int | None:
+    """The SCHED_FIFO priority of a thread that shares the loop's GIL but not its deadline (the service's
+    telemetry thread): HELPER_BELOW_LOOP under the loop's, at least MIN_PRIORITY; None when the loop has none.
+
+    Why real time for a thread with no deadline: the simulated vehicle's SCHED_FIFO thread preempts an ordinary
+    thread on its CPU at once, and when that thread holds the service's GIL the loop waits for it while CFS leaves
+    it queued there (it is cache-hot) and the other CPU idles: a priority inversion through the GIL, seen in
+    `perf sched` traces of a 1 kHz `up` (docs/offboard-loop.md, "1 kHz"). A preempted SCHED_FIFO thread is pushed
+    by the kernel to a CPU that runs lower-priority work instead, so the GIL it holds is handed on. Below the
+    loop, it never delays a period's own work."""
+    loop_priority = check_priority(loop_priority)
+    if loop_priority is None:
+        return None
+    return max(MIN_PRIORITY, loop_priority - HELPER_BELOW_LOOP)
 
 
 PR_SET_TIMERSLACK = 29          # linux/prctl.h

@@ -17,6 +17,7 @@ import time
 import numpy as np
 import pytest
 
+from gcs.realtime import LOOP_PRIORITY
 from gcs.telemetry.bus import CommandClient, TelemetrySubscriber
 from gcs.telemetry.session import open_session
 from offboard.service import ConfigError, OffboardService, PeriodLog, ServiceConfig, ServiceError
@@ -362,7 +363,7 @@ def test_a_1khz_service_publishes_every_period_over_zenoh(tmp_path):
     sim, port = start_offboard_sim(tmp_path, *sim_rate(1000.0), tag="sim-1khz")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     cfg = ServiceConfig(connect=f"udpin://127.0.0.1:{port}", controller="hpc-erlsm", rate=1000.0, name="k1",
-                        zenoh_listen=endpoint)
+                        zenoh_listen=endpoint, realtime_priority=LOOP_PRIORITY)    # as `up` runs it
     svc = OffboardService(cfg)
     raw: list = []
     session = sub = None
@@ -376,9 +377,18 @@ def test_a_1khz_service_publishes_every_period_over_zenoh(tmp_path):
         before = svc.publisher.telemetry.published["state"]     # published before zenoh told of the subscriber
         r = fly_mission(svc, "hover", duration=3.0, say=lambda m: None)
         ticks, repeats = svc.loop.ticks, svc.repeats
+        tid = svc.publisher._thread.native_id
+        policy = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)   # the thread's own
     finally:
         svc.close()                                     # drains the telemetry queue before it returns
         sim.stop()
+    # the telemetry thread runs just below the loop (gcs.realtime.helper_priority), or says why it cannot
+    telemetry_rt = svc.publisher.realtime
+    if svc.loop.realtime.granted:
+        assert telemetry_rt.granted and policy == (os.SCHED_FIFO, LOOP_PRIORITY - 1), (telemetry_rt, policy)
+    else:
+        assert not telemetry_rt.granted and policy[0] == os.SCHED_OTHER
+    assert any(m.startswith("telemetry thread: ") for _, _, m in svc.events)
     published = svc.publisher.telemetry.published["state"]
     end = time.monotonic() + 5.0
     while len(raw) < published and time.monotonic() < end:

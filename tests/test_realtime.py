@@ -15,7 +15,7 @@ import time
 
 import pytest
 
-from gcs.realtime import check_priority, cpu_times, current_policy, request_realtime, steal_percent
+from gcs.realtime import check_priority, cpu_times, current_policy, helper_priority, request_realtime, steal_percent
 from offboard.service.loop import FixedRateLoop
 from sim_bridge.process import ROOT, free_port, quadstation_command
 
@@ -38,6 +38,13 @@ def test_priorities_outside_1_to_99_are_refused_clearly(bad):
     with pytest.raises(ValueError, match="priority"):
         check_priority(bad)
     assert check_priority(None) is None and check_priority(99) == 99
+
+
+def test_a_helper_thread_runs_one_below_the_loop_and_never_below_1():
+    assert helper_priority(20) == 19 and helper_priority(1) == 1 and helper_priority(99) == 98
+    assert helper_priority(None) is None                # a loop without real time: its helpers neither
+    with pytest.raises(ValueError, match="priority"):
+        helper_priority(0)
 
 
 def test_the_loop_thread_gets_sched_fifo_and_the_caller_keeps_its_own():

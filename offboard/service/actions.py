@@ -26,6 +26,10 @@ from offboard.types import State
 
 ACTION_TIMEOUT = 2.0         # s for the loop to take a queued action
 AUTOPILOT_TAKEOFF_TIMEOUT = 30.0   # s for an autopilot's own take-off to reach 90 % of its altitude
+# s between a wall-clock mission wait's checks: each one takes the loop's GIL on an ordinary thread, which the
+# sim's real-time thread can preempt holding it (gcs.realtime.helper_priority); 10 ms stranded the waiting
+# thread 14 ms in 5 s of a 1 kHz flight (perf sched). The end of a mission is seen within this.
+PLAN_POLL = 0.05
 
 
 class Actions:
@@ -419,7 +423,7 @@ class Actions:
                 return False
             return True
 
-        self.clock.wait_for(over, timeout, poll=0.01)
+        self.clock.wait_for(over, timeout, poll=PLAN_POLL)
         return outcome[0] if outcome else "timeout"
 
     def wait_disarmed(self, timeout: float) -> bool:

@@ -22,6 +22,7 @@ from collections import deque
 
 import numpy as np
 
+from gcs.realtime import helper_priority, request_realtime
 from gcs.telemetry.schemas import EventMsg, LoopMsg, PlanMsg, StatusMsg
 from gcs.tlog import TlogTap
 from offboard.service.records import period_payloads
@@ -59,6 +60,7 @@ class Publisher:
         self._closed = False
         self._stopping = False               # close(): the worker publishes what is queued, then ends
         self._thread: threading.Thread | None = None
+        self.realtime = None                 # the telemetry thread's scheduling (gcs.realtime.helper_priority)
 
     def open(self) -> None:
         from gcs.telemetry.bus import CommandServer, TelemetryPublisher
@@ -101,6 +103,10 @@ class Publisher:
     # --- the telemetry thread ----------------------------------------------------------------------------------
     def _worker(self) -> None:
         svc, pub = self.svc, self.telemetry
+        priority = None if svc.clock.driven else helper_priority(svc.config.realtime_priority)
+        if priority is not None:             # the loop's GIL, held here, must not be stranded (helper_priority)
+            self.realtime = request_realtime(priority)
+            svc.event(f"telemetry thread: {self.realtime}", "info" if self.realtime.granted else "warning")
         source = "sim" if svc.config.lockstep or svc.clock.driven else "wall"
         q = self._q
         while not self._closed:
