@@ -9,8 +9,10 @@ ACTUATOR_CONTROL_TARGET) and sends them back in one datagram; this one decodes t
 round trips, after 500 to warm up.
 
 Ours: `quadstation trial --lockstep --controller NAME` (the circle through the service against `quadstation sim
---lockstep`, with its virtual twin beside it), its wall time over its lockstep periods: the cost of one exchange
-with the sim's step and the service's period in it; the twin's the same arithmetic without the sockets.
+--lockstep`, with its virtual twin beside it), its wall time from the first lockstep period's start to the last
+one's over the periods between: the mean cost of one exchange with the sim's step and the service's period in it
+(the floor's mean beside it); the twin's the same arithmetic without the sockets. The trial's whole wall time,
+with the sim's spawn, the connection and the arming, is printed beside it.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ def floor(exchanges: int) -> dict:
     finally:
         child.wait(timeout=10)
     return {"exchanges": exchanges, "median_us": statistics.median(times) * 1e6,
-            "p90_us": sorted(times)[int(0.9 * len(times))] * 1e6}
+            "mean_us": statistics.fmean(times) * 1e6, "p90_us": sorted(times)[int(0.9 * len(times))] * 1e6}
 
 
 def ours(controller: str) -> dict:
@@ -85,8 +87,14 @@ def ours(controller: str) -> dict:
                         "--json", str(out), "--quiet"], cwd=ROOT, check=True, capture_output=True, timeout=600)
         r = json.loads(out.read_text())["results"][0]
     n = r["loop"]["lockstep_periods"]
+    # an exchange: from one lockstep period's start to the next one's (the sim's step, the service's period, the
+    # sockets between), so the start (spawn, connect, arm) and the end are not in it; the trial's whole wall time
+    # (with them) beside it
+    per = r["loop"]["lockstep_wall_s"] / max(1, n - 1)
+    twin = r["virtual"]["loop"]["lockstep_wall_s"] / max(1, r["virtual"]["loop"]["lockstep_periods"] - 1)
     return {"controller": controller, "periods": n, "wall_s": r["wall_s"], "virtual_wall_s": r["virtual"]["wall_s"],
-            "us_per_exchange": r["wall_s"] / n * 1e6, "virtual_us_per_period": r["virtual"]["wall_s"] / n * 1e6}
+            "lockstep_wall_s": r["loop"]["lockstep_wall_s"], "us_per_exchange": per * 1e6,
+            "whole_trial_us_per_period": r["wall_s"] / n * 1e6, "virtual_us_per_period": twin * 1e6}
 
 
 def main(argv=None) -> int:
@@ -98,13 +106,16 @@ def main(argv=None) -> int:
     facts = machine()
     print(machine_line(facts), flush=True)
     fl = floor(args.exchanges)
-    print(f"  floor: {fl['median_us']:.0f} us an exchange (median of {fl['exchanges']}, p90 {fl['p90_us']:.0f} us): "
+    print(f"  floor: {fl['median_us']:.0f} us an exchange (median of {fl['exchanges']}, mean {fl['mean_us']:.0f}, "
+          f"p90 {fl['p90_us']:.0f} us): "
           "pymavlink encode + decode of a setpoint and 4 telemetry messages, a loopback UDP round trip, 2 processes",
           flush=True)
     ou = ours(args.controller)
-    print(f"  ours: trial --lockstep {ou['controller']}: {ou['wall_s']:.2f} s for {ou['periods']} periods, "
-          f"{ou['us_per_exchange']:.0f} us an exchange, {ou['us_per_exchange'] / fl['median_us']:.1f}x the floor "
-          f"(target <= 1.5x); its virtual twin {ou['virtual_us_per_period']:.0f} us a period (no sockets)", flush=True)
+    print(f"  ours: trial --lockstep {ou['controller']}: {ou['periods']} periods in {ou['lockstep_wall_s']:.2f} s, "
+          f"{ou['us_per_exchange']:.0f} us an exchange (mean), {ou['us_per_exchange'] / fl['mean_us']:.1f}x the "
+          f"floor's mean (target <= 1.5x); its virtual twin {ou['virtual_us_per_period']:.0f} us a period (no "
+          f"sockets); the whole trial {ou['wall_s']:.2f} s with its start and end "
+          f"({ou['whole_trial_us_per_period']:.0f} us a period)", flush=True)
     write_json(args.json, {"machine": facts, "floor": fl, "ours": ou})
     return 0
 

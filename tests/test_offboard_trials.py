@@ -56,6 +56,9 @@ def test_a_lockstep_trial_is_its_virtual_twin_and_runs_repeat_bit_for_bit():
     assert a["completed"], a["reason"]
     assert a["virtual"]["identical"] and a["rms"] == a["virtual"]["rms"]
     assert a["mission_vehicle_time"] == a["virtual"]["mission_vehicle_time"]
+    # the lockstep periods' own wall time (bench_lockstep.py's exchange) lies inside the trial's, start excluded
+    for r in (a, a["virtual"]):
+        assert r["loop"]["lockstep_periods"] > 1000 and 0 < r["loop"]["lockstep_wall_s"] < r["wall_s"]
     cfg = ServiceConfig(controller="hpc-erlsm", lockstep=True, telemetry=False, keep_log=True)
     first, _ = _fly_over_udp(cfg, "circle", 3.0, sim_params(), 0, lambda m: None)
     second, _ = _fly_over_udp(ServiceConfig(**{**vars(cfg)}), "circle", 3.0, sim_params(), 0, lambda m: None)

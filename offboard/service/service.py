@@ -26,6 +26,7 @@ import logging
 import math
 import sys
 import threading
+import time
 from collections import deque
 from collections.abc import Callable
 
@@ -105,6 +106,7 @@ class OffboardService(Actions):
         self._lockstep_vt = -1
         self._lockstep_ticks = 0
         self._lockstep_outstanding = 0      # setpoints sent that the lockstep vehicle has not answered yet
+        self.lockstep_wall = (math.nan, math.nan)   # monotonic s at the first and the last lockstep period's start
         self._closed = False
         self.sysid: int | None = config.sysid
         self.compid = 1
@@ -395,6 +397,8 @@ class OffboardService(Actions):
                 return
             now = self.clock.now()
             tick = LoopTick(self._lockstep_ticks, now, now, self.period, _clock=self.clock.now)
+            wall = time.monotonic()             # what an exchange costs, without the start (bench_lockstep.py)
+            self.lockstep_wall = (wall if self._lockstep_ticks == 0 else self.lockstep_wall[0], wall)
             self._lockstep_ticks += 1
             self._step(tick)
 
