@@ -223,7 +223,7 @@ def test_operator_flies_the_circle_from_the_browser(tmp_path):
         out.close()
     log = out_path.read_text()
     assert rc == 0, log[-3000:]
-    assert status.armed and status.mode == "OFFBOARD" and not status.failsafe, status
+    assert status.armed and status.mode == "OFFBOARD" and not status.failsafe, f"{status}\n{log[-3000:]}"
     worst = max(errs_circling + errs_sine + errs_switched)
     expected = sine_expected()
     print(f"\ncircle with hpc-erlsm: error median {err_circling * 1e3:.1f} mm; sine on: error median "
