@@ -12,7 +12,7 @@ Ours: `quadstation trial --lockstep --controller NAME` (the circle through the s
 --lockstep`, with its virtual twin beside it), its wall time from the first lockstep period's start to the last
 one's over the periods between: the mean cost of one exchange with the sim's step and the service's period in it
 (the floor's mean beside it); the twin's the same arithmetic without the sockets. The trial's whole wall time,
-with the sim's spawn, the connection and the arming, is printed beside it.
+with the sim's spawn, the connection, the arming and the close, is printed beside it.
 """
 
 from __future__ import annotations

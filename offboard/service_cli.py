@@ -216,11 +216,10 @@ def refusals_text(svc) -> str:
 
 
 def telemetry_text(svc) -> str:
-    """', N periods' telemetry dropped' when the telemetry thread fell behind the loop (its queue full), else ''."""
-    pub = svc.publisher
-    if pub is None or not (pub.dropped or pub.errors):
-        return ""
-    return f", {pub.dropped} periods' telemetry dropped and {pub.errors} failed to encode"
+    """', N periods' telemetry dropped ...' when the telemetry thread fell behind the loop (Publisher.losses), else
+    ''."""
+    losses = svc.publisher.losses() if svc.publisher is not None else ""
+    return f", {losses}" if losses else ""
 
 
 def result_line(svc, mission: str, controller: str, result) -> str:

@@ -66,7 +66,7 @@ def _axes(v) -> dict:
 def loop_stats(svc) -> dict:
     """The loop's figures for a trial's JSON: the fixed-rate loop's statistics, or the lockstep period count."""
     if svc.loop is None:       # lockstep: and the wall time from the first period's start to the last one's
-        first, last = getattr(svc, "lockstep_wall", (math.nan, math.nan))
+        first, last = svc.lockstep_wall
         return {"lockstep_periods": svc.ticks, "lockstep_wall_s": last - first}
     s = svc.loop.stats()
     out = {k: s[k] for k in ("achieved_hz", "jitter_ms", "max_jitter_ms", "missed_deadlines", "missed_fraction",

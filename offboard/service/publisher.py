@@ -100,6 +100,14 @@ class Publisher:
         except Exception:  # noqa: BLE001 - telemetry never stops the service
             pass
 
+    def losses(self) -> str:
+        """What the recording of this flight lacks, in words ('' if nothing): the periods dropped from a full queue
+        (the telemetry thread fell behind the loop) and those that failed to encode."""
+        if not (self.dropped or self.errors):
+            return ""
+        return (f"{self.dropped} periods' telemetry dropped (the telemetry thread fell behind the loop) and "
+                f"{self.errors} failed to encode")
+
     # --- the telemetry thread ----------------------------------------------------------------------------------
     def _worker(self) -> None:
         svc, pub = self.svc, self.telemetry

@@ -324,10 +324,8 @@ class OffboardService(Actions):
             pass                      # its setpoint is in the final .tlog batch
         if self.publisher is not None:
             self.publisher.close()
-            pub = self.publisher
-            if pub.dropped or pub.errors:       # nothing silently dropped: a recording of this flight has gaps
-                log.warning("telemetry: %d periods dropped (the telemetry thread fell behind the loop), %d failed "
-                            "to encode", pub.dropped, pub.errors)
+            if losses := self.publisher.losses():    # nothing silently dropped: a recording of this flight has gaps
+                log.warning("telemetry: %s", losses)
         if self.link is not None:
             self.link.close()
 
